@@ -35,6 +35,7 @@ def _run(robot: SherRobot, ticks: int) -> None:
     for _ in range(ticks):
         robot.apply_control()
         pb.stepSimulation(physicsClientId=robot.client)
+        robot.mark_stepped()
 
 
 def _rot_log(R: np.ndarray) -> np.ndarray:

@@ -99,8 +99,17 @@ class SherRobot:
         self._input = np.zeros(5)
         self._output = np.zeros(5)
         self._blocked: tuple[int, float] | None = None
-        self._tip_key: bytes = b""
+        self._tip_state: tuple[Vec, Vec] | None = None
         self._tip: tuple[Vec, Vec] = (np.zeros(3), np.eye(3))
+        # Joint state read once per physics tick (see :meth:`mark_stepped`), and the motor
+        # commands last sent per joint (PyBullet keeps a motor's target until it is replaced).
+        self._state: tuple[Vec, Vec] | None = None
+        self._sent: list[tuple[float, float] | None] = [None] * 5
+        self._max_step_l = (self._vmax * self.dt_s).tolist()
+        self._step_l = self._step.tolist()
+        self._half_l = (0.5 * self.backlash).tolist()
+        self._lower_l, self._upper_l = self._lower.tolist(), self._upper.tolist()
+        self._vmax_l = self._vmax.tolist()
         self.reset(np.clip(np.zeros(5), self._lower, self._upper))
 
     # ------------------------------------------------------------------ limits
@@ -124,21 +133,32 @@ class SherRobot:
         q = np.clip(np.asarray(q, dtype=float).reshape(5), self._lower, self._upper)
         for j, v in zip(self.joint_indices, q):
             pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
+        self._state = None
+        self._sent = [None] * 5
         self._target = q.copy()
         self._ref = q.copy()
         self._input = self._quantise(q)
         self._output = q.copy()
         self._send(q, np.zeros(5))
 
+    def mark_stepped(self) -> None:
+        """Forget the joint state read since the last physics step (call after each ``stepSimulation``)."""
+        self._state = None
+
+    def _joint_state(self) -> tuple[Vec, Vec]:
+        """``(q, qd)`` of this physics tick, read from PyBullet once (callers get copies)."""
+        if self._state is None:
+            states = pb.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
+            self._state = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
+        return self._state
+
     def q(self) -> Vec:
         """Joint positions (m, m, m, rad, rad)."""
-        states = pb.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
-        return np.array([s[0] for s in states])
+        return self._joint_state()[0].copy()
 
     def qd(self) -> Vec:
         """Joint velocities (m/s, m/s, m/s, rad/s, rad/s)."""
-        states = pb.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
-        return np.array([s[1] for s in states])
+        return self._joint_state()[1].copy()
 
     def q_target(self) -> Vec:
         """The last target given to :meth:`set_joint_targets` (after clipping)."""
@@ -161,19 +181,34 @@ class SherRobot:
         return np.round(q / self._step) * self._step
 
     def apply_control(self) -> None:
-        """Advance the command path by one physics tick and command the motors (call before stepping)."""
-        # ndarray.clip is np.clip without its dispatch layers (same ufunc, same values)
-        max_step = self._vmax * self.dt_s
-        self._ref = self._ref + (self._target - self._ref).clip(-max_step, max_step)
-        self._input = self._quantise(self._ref)
-        half = 0.5 * self.backlash
-        out = self._output.clip(self._input - half, self._input + half)
-        out = out.clip(self._lower, self._upper)
-        if self._blocked is not None:  # injected fault: the joint is jammed where it stopped
-            out[self._blocked[0]] = self._blocked[1]
-        vel = ((out - self._output) / self.dt_s).clip(-self._vmax, self._vmax)
-        self._output = out
-        self._send(out, vel)
+        """Advance the command path by one physics tick and command the motors (call before stepping).
+
+        Per joint on Python floats (five joints: numpy's per-call cost would dominate), with
+        numpy's semantics: ``clip`` is ``min(max(x, lo), hi)`` and the quantiser rounds half
+        to even keeping the sign of zero, as ``np.round`` does.
+        """
+        target, ref_a, out_a = self._target.tolist(), self._ref.tolist(), self._output.tolist()
+        ref_l, inp_l, out_l, vel_l = [0.0] * 5, [0.0] * 5, [0.0] * 5, [0.0] * 5
+        blocked = self._blocked
+        dt = self.dt_s
+        for k in range(5):
+            ms = self._max_step_l[k]
+            r = ref_a[k] + min(max(target[k] - ref_a[k], -ms), ms)
+            step = self._step_l[k]
+            n = round(r / step)
+            inp = (float(n) if n else math.copysign(0.0, r / step)) * step
+            half = self._half_l[k]
+            o = min(max(out_a[k], inp - half), inp + half)
+            o = min(max(o, self._lower_l[k]), self._upper_l[k])
+            if blocked is not None and blocked[0] == k:  # injected fault: the joint is jammed where it stopped
+                o = blocked[1]
+            vm = self._vmax_l[k]
+            ref_l[k], inp_l[k], out_l[k] = r, inp, o
+            vel_l[k] = min(max((o - out_a[k]) / dt, -vm), vm)
+        self._ref = np.array(ref_l)
+        self._input = np.array(inp_l)
+        self._output = np.array(out_l)
+        self._send_lists(out_l, vel_l)
 
     @property
     def blocked(self) -> int | None:
@@ -188,13 +223,20 @@ class SherRobot:
             self._blocked = (int(index), float(self.q()[int(index)]))
 
     def _send(self, q: Vec, qd: Vec) -> None:
+        self._send_lists(q.tolist(), qd.tolist())
+
+    def _send_lists(self, q_l: list[float], qd_l: list[float]) -> None:
+        """Command the motors; a joint whose target and velocity are unchanged keeps its command."""
         c = self.cfg
-        q_l, qd_l, vmax_l = q.tolist(), qd.tolist(), self._vmax.tolist()  # Python floats, as float(x[k])
         for k, j in enumerate(self.joint_indices):
+            cmd = (q_l[k], qd_l[k])
+            if self._sent[k] == cmd:
+                continue
+            self._sent[k] = cmd
             pb.setJointMotorControl2(
                 self.body, j, pb.POSITION_CONTROL, targetPosition=q_l[k], targetVelocity=qd_l[k],
                 positionGain=c.pid_position_gain, velocityGain=c.pid_velocity_gain, force=c.max_force_n,
-                maxVelocity=vmax_l[k], physicsClientId=self.client,
+                maxVelocity=self._vmax_l[k], physicsClientId=self.client,
             )
 
     # ------------------------------------------------------------------ kinematics
@@ -258,10 +300,9 @@ class SherRobot:
         difference of motion smoothness would amplify by 1/dt^3); it agrees with the link
         state to < 1 nm (tests/test_robot.py).
         """
-        q = self.q()
-        key = q.tobytes()
-        if key != self._tip_key:  # the loop asks several times per tick at one joint state
-            self._tip_key, self._tip = key, self.fk(q)
+        state = self._joint_state()
+        if state is not self._tip_state:  # the loop asks several times per tick at one joint state
+            self._tip_state, self._tip = state, self.fk(state[0])
         return self._tip[0].copy(), self._tip[1].copy()
 
     def handle_pose(self) -> tuple[Vec, Vec]:

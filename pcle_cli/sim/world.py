@@ -173,8 +173,10 @@ class World:
             for fn in self._pre_step:
                 fn(self)
             self.robot.apply_control()
-            self.eye.set_offset(self.patient.offset_m((self.tick + 1) / self.physics_hz))
+            if self.patient.moving:  # a still eye stays where it is (its offset is zero)
+                self.eye.set_offset(self.patient.offset_m((self.tick + 1) / self.physics_hz))
             pb.stepSimulation(physicsClientId=self.client)
+            self.robot.mark_stepped()
             self.tick += 1
 
     # ------------------------------------------------------------------ placement

@@ -115,3 +115,24 @@ def test_origin_in_tissue_and_misses() -> None:
     assert math.isinf(s.ray_distance([0, 0, -0.01], [0, 0, 1]))
     with pytest.raises(ValueError):
         s.ray_distance([0, 0, -0.01], [0, 0, 0])
+
+
+@pytest.mark.parametrize("shape", ["sphere", "plane"])
+def test_signed_ray_distance_is_the_two_step_query(shape: str) -> None:
+    """The one-query clearance equals signed_height + ray_distance / -ray_distance_from_below exactly."""
+    s = _surface(shape=shape)
+    rng = np.random.default_rng(4)
+    seen_below = seen_above = 0
+    for _ in range(200):
+        x, y = rng.uniform(-2e-3, 2e-3, 2)
+        o = np.array([x, y, float(s.height(x, y)) + rng.uniform(-3e-4, 2e-3)])
+        d = np.array([rng.normal(0, 0.05), rng.normal(0, 0.05), -1.0])
+        d /= np.linalg.norm(d)
+        if s.signed_height(o) > 0.0:
+            expected = s.ray_distance(o, d)
+            seen_above += 1
+        else:
+            expected = -s.ray_distance_from_below(o, -d)
+            seen_below += 1
+        assert s.signed_ray_distance(o, d) == expected
+    assert seen_above > 20 and seen_below > 20

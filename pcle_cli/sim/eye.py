@@ -158,12 +158,7 @@ class EyePhantom:
         Positive in free space, negative when the origin lies inside the tissue (minus the
         distance back along the ray to the surface), ``inf`` when the ray misses.
         """
-        o = self.to_eye(origin_base)
-        d = np.asarray(direction_base, dtype=float).reshape(3)
-        if self.surface.signed_height(o) > 0.0:
-            return self.surface.ray_distance(o, d)
-        back = self.surface.ray_distance_from_below(o, -d)
-        return -back
+        return self.surface.signed_ray_distance(self.to_eye(origin_base), direction_base)
 
     def surface_point_under(self, origin_base: ArrayLike, direction_base: ArrayLike) -> Vec:
         """Base-frame retina point hit by the ray (``nan`` when it misses)."""

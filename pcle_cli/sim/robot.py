@@ -145,8 +145,11 @@ class SherRobot:
         """Forget the joint state read since the last physics step (call after each ``stepSimulation``)."""
         self._state = None
 
-    def _joint_state(self) -> tuple[Vec, Vec]:
-        """``(q, qd)`` of this physics tick, read from PyBullet once (callers get copies)."""
+    def joint_state(self) -> tuple[Vec, Vec]:
+        """``(q, qd)`` of this physics tick, read from PyBullet once; the same object until the next step.
+
+        Read-only: :meth:`q` and :meth:`qd` give copies to keep.
+        """
         if self._state is None:
             states = pb.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
             self._state = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
@@ -154,11 +157,11 @@ class SherRobot:
 
     def q(self) -> Vec:
         """Joint positions (m, m, m, rad, rad)."""
-        return self._joint_state()[0].copy()
+        return self.joint_state()[0].copy()
 
     def qd(self) -> Vec:
         """Joint velocities (m/s, m/s, m/s, rad/s, rad/s)."""
-        return self._joint_state()[1].copy()
+        return self.joint_state()[1].copy()
 
     def q_target(self) -> Vec:
         """The last target given to :meth:`set_joint_targets` (after clipping)."""
@@ -300,7 +303,7 @@ class SherRobot:
         difference of motion smoothness would amplify by 1/dt^3); it agrees with the link
         state to < 1 nm (tests/test_robot.py).
         """
-        state = self._joint_state()
+        state = self.joint_state()
         if state is not self._tip_state:  # the loop asks several times per tick at one joint state
             self._tip_state, self._tip = state, self.fk(state[0])
         return self._tip[0].copy(), self._tip[1].copy()

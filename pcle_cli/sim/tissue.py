@@ -169,15 +169,19 @@ class RetinaSurface:
         return (base + float(np.cos(arg) @ self._coef), bx - float(sn @ self._kx), by - float(sn @ self._ky))
 
     def _newton_root(self, o: NDArray[np.float64], d: NDArray[np.float64], t_lo: float, t_hi: float,
-                     g_lo: float) -> float:
+                     g_lo: float, slope_lo: tuple[float, float, float] | None = None) -> float:
         """Root of ``g`` in the bracket ``[t_lo, t_hi]`` by Newton steps kept inside the bracket
         (bisection when a step leaves it); converges to :data:`RAY_XTOL_M` in a few steps for
-        the smooth relief, where Brent's method needs a dozen evaluations."""
+        the smooth relief, where Brent's method needs a dozen evaluations. ``slope_lo`` is
+        :meth:`_height_slope_scalar` at the ray point ``t_lo``, when the caller has it."""
         ox, oy, oz = float(o[0]), float(o[1]), float(o[2])
         dx, dy, dz = float(d[0]), float(d[1]), float(d[2])
         t = t_lo + (t_hi - t_lo) * 0.5 if g_lo == 0.0 else t_lo
         # first guess: where the ray meets the tangent plane at the start point
-        h, hx, hy = self._height_slope_scalar(ox + t * dx, oy + t * dy)
+        if slope_lo is not None and g_lo != 0.0:
+            h, hx, hy = slope_lo
+        else:
+            h, hx, hy = self._height_slope_scalar(ox + t * dx, oy + t * dy)
         for _ in range(60):
             g = oz + t * dz - h
             dg = dz - (hx * dx + hy * dy)
@@ -218,8 +222,12 @@ class RetinaSurface:
             return min(cap, max(z_top - o[2], 0.0) / d[2])
         return cap
 
-    def _crossing(self, o: NDArray[np.float64], d: NDArray[np.float64], above: bool) -> float:
-        """First ``t > 0`` where ``z_ray - f`` changes from its sign at ``t = 0``."""
+    def _crossing(self, o: NDArray[np.float64], d: NDArray[np.float64], above: bool,
+                  start: tuple[float, tuple[float, float, float]] | None = None) -> float:
+        """First ``t > 0`` where ``z_ray - f`` changes from its sign at ``t = 0``.
+
+        ``start`` is ``(g(0), height and slope at the origin)`` when the caller has them.
+        """
         t_max = self._t_max(o, d, above)
         lateral = math.hypot(d[0], d[1])
         step = _LATERAL_STEP_FRACTION * self.correlation_length_m
@@ -228,7 +236,7 @@ class RetinaSurface:
         n = 1 if lateral * t_max <= step else int(min(_MAX_SAMPLES, math.ceil(lateral * t_max / step)))
         if n == 1:
             ts = np.array([0.0, t_max])
-            gs = np.array([self._g(0.0, o, d), self._g(t_max, o, d)])
+            gs = np.array([self._g(0.0, o, d) if start is None else start[0], self._g(t_max, o, d)])
         else:
             ts = np.linspace(0.0, t_max, n + 1)
             gs = np.asarray(self._g(ts, o, d))
@@ -239,7 +247,8 @@ class RetinaSurface:
         if gs[j] == 0.0 or j == 0:
             return float(ts[j])
         if n == 1:  # one bracket over the whole ray: safeguarded Newton (same tolerance, fewer calls)
-            return self._newton_root(o, d, float(ts[j - 1]), float(ts[j]), float(gs[j - 1]))
+            return self._newton_root(o, d, float(ts[j - 1]), float(ts[j]), float(gs[j - 1]),
+                                     None if start is None else start[1])
         return float(brentq(self._g, ts[j - 1], ts[j], args=(o, d), xtol=RAY_XTOL_M, rtol=4.0 * np.finfo(float).eps, maxiter=200))
 
     @staticmethod
@@ -264,6 +273,24 @@ class RetinaSurface:
         if float(self._g(0.0, o, d)) <= 0.0:
             return 0.0
         return self._crossing(o, d, above=True)
+
+    def signed_ray_distance(self, origin_eye: ArrayLike, direction_eye: ArrayLike) -> float:
+        """Signed distance along the unit ``direction_eye`` to the retina (one query for a clearance).
+
+        Positive from an origin above the tissue (:meth:`ray_distance`); from an origin on or
+        below it, minus the distance back along the ray to where it leaves the tissue
+        (:meth:`ray_distance_from_below` along ``-direction``); ``inf`` on a miss. The height
+        and slope at the origin are computed once and shared by the steps.
+        """
+        o = np.asarray(origin_eye, dtype=float).reshape(3)
+        ox, oy, oz = float(o[0]), float(o[1]), float(o[2])
+        slope0 = self._height_slope_scalar(ox, oy)
+        g0 = oz - slope0[0]
+        if g0 > 0.0:
+            return self._crossing(o, self._unit(direction_eye), True, (g0, slope0))
+        if g0 == 0.0:
+            return -0.0
+        return -self._crossing(o, -self._unit(direction_eye), False, (g0, slope0))
 
     def ray_distance_from_below(self, origin_eye: ArrayLike, direction_eye: ArrayLike) -> float:
         """Like :meth:`ray_distance` for an origin inside the tissue: distance to where the ray leaves it."""

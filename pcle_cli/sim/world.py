@@ -122,7 +122,7 @@ class World:
         self.imager: Any = None
         self.mtm: Any = None
         self._pre_step: list[Callable[[World], None]] = []
-        self._clearance_key: tuple[int, bytes] | None = None
+        self._clearance_key: tuple[int, tuple[Vec, Vec]] | None = None
         self._clearance = math.inf
         if with_mtm:
             from pcle_cli.sim.mtm import VirtualMTM  # the MTM is another module's job
@@ -222,8 +222,8 @@ class World:
 
         Cached for the current tick and joint state (the loop asks for it several times per tick).
         """
-        key = (self.tick, self.robot.q().tobytes())
-        if key != self._clearance_key:
+        key = (self.tick, self.robot.joint_state())
+        if self._clearance_key is None or key[0] != self._clearance_key[0] or key[1] is not self._clearance_key[1]:
             p, R = self.robot.tip_pose()
             self._clearance_key, self._clearance = key, self.eye.clearance_m(p, R[:, 2])
         return self._clearance
@@ -257,12 +257,14 @@ class World:
         hit = p + c * axis if math.isfinite(c) else p
         xy = self.eye.to_eye(hit)[:2]
         v, _ = self.robot.tip_velocity()
-        dt = 1.0 / self.physics_hz
-        v_eye = (self.patient.offset_m(self.time_s) - self.patient.offset_m(max(self.time_s - dt, 0.0))) / dt
-        v_rel = v - v_eye
+        if self.patient.moving:
+            dt = 1.0 / self.physics_hz
+            v_rel = v - (self.patient.offset_m(self.time_s) - self.patient.offset_m(max(self.time_s - dt, 0.0))) / dt
+        else:
+            v_rel = v
         v_lat = v_rel - float(v_rel @ axis) * axis
         distance = min(max(c, 0.0), FAR_DISTANCE_M) if math.isfinite(c) else FAR_DISTANCE_M
-        return distance, xy, float(self.robot.q()[4]), v_lat[:2].copy()
+        return distance, xy, float(self.robot.joint_state()[0][4]), v_lat[:2].copy()
 
     def render_frame(self, lateral_velocity_m_s: Any = None) -> NDArray[np.float32]:
         """The pCLE frame at the current pose (attaches the profile's imager on first use).

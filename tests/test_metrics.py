@@ -123,3 +123,42 @@ def test_brisque_missing_extra_message(monkeypatch: pytest.MonkeyPatch) -> None:
     finally:
         monkeypatch.undo()
         M._brisque_model.cache_clear()
+
+
+def _edge_widths_by_walking(img: np.ndarray, edges: np.ndarray, gx: np.ndarray) -> np.ndarray:
+    """The straightforward Marziliano walk, pixel by pixel (reference for edge_widths)."""
+    h, w = img.shape
+    out = []
+    for r, c in zip(*np.nonzero(edges)):
+        g = gx[r, c]
+        if g == 0:
+            continue
+        width = 0
+        for step in (-1, 1):
+            j = c
+            while 0 <= j + step < w:
+                a, b = (img[r, j], img[r, j + step]) if step > 0 else (img[r, j + step], img[r, j])
+                if not ((b - a > 0) if g > 0 else (b - a < 0)):
+                    break
+                j += step
+            width += abs(j - c)
+        out.append(width)
+    return np.array(out, dtype=np.float64)
+
+
+def test_edge_widths_equal_the_pixel_walk() -> None:
+    import cv2
+
+    from pcle_cli.focus.metrics import canny_vertical_edges, edge_widths
+
+    rng = np.random.default_rng(5)
+    for sigma in (0.8, 3.0, 12.0):
+        img = cv2.GaussianBlur(rng.random((97, 83), dtype=np.float32), (0, 0), sigma)
+        img[:, 40] = img[:, 41]  # flat steps break the runs
+        edges, gx = canny_vertical_edges(img)
+        edges[0, 0] = edges[-1, -1] = edges[5, 0] = edges[7, -1] = True  # row ends
+        gx = gx.copy()
+        gx[0, 0], gx[-1, -1], gx[5, 0], gx[7, -1] = 1.0, -1.0, -1.0, 1.0
+        rows, cols, widths = edge_widths(img, edges, gx)
+        assert rows.size > 50
+        assert np.array_equal(widths, _edge_widths_by_walking(img, edges, gx))

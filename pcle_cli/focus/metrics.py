@@ -75,6 +75,10 @@ def edge_widths(img: np.ndarray, edges: np.ndarray, gx: np.ndarray) -> tuple[np.
     From each edge pixel, walk left and right along the row while the intensity keeps
     strictly rising (falling) in the direction of the gradient's sign; the width is the
     distance between the two local extrema where the walks stop.
+
+    The walks are not stepped: each is the length of a run of rising (falling) steps, found
+    by a binary search among the positions where the run breaks (a flat or reversed step,
+    or the end of the row), so the cost does not grow with the widths.
     """
     rows, cols = np.nonzero(edges)
     g = gx[rows, cols]
@@ -82,29 +86,29 @@ def edge_widths(img: np.ndarray, edges: np.ndarray, gx: np.ndarray) -> tuple[np.
     rows, cols, g = rows[keep], cols[keep], g[keep]
     if rows.size == 0:
         return rows, cols, np.zeros(0, dtype=np.float64)
-    w = img.shape[1]
-    d = img[:, 1:] - img[:, :-1]
-    pad = np.zeros((img.shape[0], 1), dtype=bool)
-    # steps[k][r, j]: the step between pixels j and j+1 rises (k=0) / falls (k=1); col w-1 pads
-    rise = np.concatenate([d > 0, pad], axis=1).ravel()
-    fall = np.concatenate([d < 0, pad], axis=1).ravel()
-    up = g > 0
+    h, w = img.shape
+    d = np.empty((h, w), dtype=img.dtype)
+    np.subtract(img[:, 1:], img[:, :-1], out=d[:, :-1])
+    d[:, -1] = 0  # column w-1 has no step to its right: it breaks every run
+    d = d.ravel()
     start = rows.astype(np.int64) * w + cols
+    up = g > 0
     widths = np.zeros(rows.size, dtype=np.int64)
-    for step in (-1, 1):
-        pos = start.copy()
-        col = cols.astype(np.int64).copy()
-        idx = np.arange(rows.size)
-        while idx.size:
-            # the step crossed going right from pos is (pos); going left it is (pos - 1)
-            at = pos[idx] if step > 0 else pos[idx] - 1
-            inside = (col[idx] < w - 1) if step > 0 else (col[idx] > 0)
-            at = np.where(inside, at, 0)
-            keep = inside & np.where(up[idx], rise[at], fall[at])
-            idx = idx[keep]
-            pos[idx] += step
-            col[idx] += step
-        widths += np.abs(col - cols)
+    for sign, sel in ((1, up), (-1, ~up)):
+        if not sel.any():
+            continue
+        s = start[sel]
+        # breaks of the run: steps that do not rise (sign 1) / fall (sign -1) strictly
+        breaks = np.flatnonzero(~(d > 0) if sign > 0 else ~(d < 0))
+        # right: steps s, s+1, ... up to the first break at or after s (the row end breaks)
+        k = np.searchsorted(breaks, s, side="left")
+        right = breaks[k] - s
+        # left: steps s-1, s-2, ... down to the last break before s (the previous row's end
+        # breaks; -1 before the first row)
+        k -= 1
+        last = np.where(k >= 0, breaks[np.maximum(k, 0)], -1)
+        left = s - 1 - last
+        widths[sel] = right + left
     return rows, cols, widths.astype(np.float64)
 
 

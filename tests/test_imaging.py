@@ -156,3 +156,23 @@ def test_split_motion_filter_equals_filter2d() -> None:
         ref = cv2.filter2D(img, -1, ker, borderType=cv2.BORDER_REFLECT)
         assert np.allclose(_filter_sparse(img, ker, out, scratch), ref, atol=1e-5)
     assert len(scratch) == 2
+
+
+def test_read_window_covers_the_core_removal_kernel(imager: PcleImager) -> None:
+    """Noise and core removal run on the crop plus OpenCV's kernel reach: the crop is unchanged."""
+    import cv2
+
+    from pcle_cli.sim.imaging import _gaussian_radius_px
+
+    n, c0, side = imager.work_px, imager._crop0, imager.crop_px
+    r0, r1 = imager._read
+    assert 0 < r0 < c0 and r1 == n - r0
+    x = np.random.default_rng(4).random((n, n), dtype=np.float32)
+    sigma = imager._removal_sigma_px
+    full = cv2.GaussianBlur(x, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    part = cv2.GaussianBlur(x[r0:r1, r0:r1], (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    assert np.array_equal(full[c0:c0 + side, c0:c0 + side], part[c0 - r0:c0 - r0 + side, c0 - r0:c0 - r0 + side])
+    # the radius is OpenCV's: one pixel less changes the crop's edge
+    k = _gaussian_radius_px(sigma)
+    assert not np.array_equal(full, cv2.GaussianBlur(x, (2 * k - 1, 2 * k - 1), sigma, borderType=cv2.BORDER_REPLICATE))
+    assert np.array_equal(full, cv2.GaussianBlur(x, (2 * k + 1, 2 * k + 1), sigma, borderType=cv2.BORDER_REPLICATE))

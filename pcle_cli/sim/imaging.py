@@ -126,6 +126,15 @@ def _fallback_sigma(spacing_px: float) -> float:
     return 0.5 * spacing_px
 
 
+def _gaussian_radius_px(sigma_px: float) -> int:
+    """Radius of the kernel ``cv2.GaussianBlur(float32 image, (0, 0), sigma_px)`` uses.
+
+    OpenCV sizes it as ``cvRound(8 sigma + 1) | 1`` taps for floating-point images
+    (round half to even, as Python's ``round``).
+    """
+    return (int(round(8.0 * sigma_px + 1.0)) | 1) // 2
+
+
 def _removal_sigma(spacing_px: float) -> float:
     """Sigma (px) of the project's Gaussian core removal for a core spacing."""
     try:
@@ -206,10 +215,20 @@ class PcleImager:
         self._bank = bank_rng.standard_normal((2 * self.work_px, 2 * self.work_px), dtype=np.float32)
         self._levels: dict[int, _LevelGrid] = {}
         n = self.work_px
-        self._noisy = np.empty((n, n), np.float32)
-        self._filtered = np.empty((n, n), np.float32)
-        scale = 1.0 / cfg.full_scale_e
         c0, side = self._crop0, self.crop_px
+        # Read window: the pixels of the work window the output depends on (the whole window
+        # for raw output; else the crop plus the reach of OpenCV's core-removal kernel).
+        # Noise and core removal are computed on it only; the values are the same.
+        if cfg.raw_output:
+            r0 = 0
+        else:
+            reach = _gaussian_radius_px(self._removal_sigma_px) if cfg.core_removal == "gaussian" else 0
+            r0 = max(0, c0 - reach)
+        self._read = (r0, n - r0)
+        n_read = n - 2 * r0
+        self._noisy = np.empty((n_read, n_read), np.float32)
+        self._filtered = np.empty((n_read, n_read), np.float32)
+        scale = 1.0 / cfg.full_scale_e
         if cfg.core_removal == "gaussian":
             # crop / flat * scale as one multiply by a precomputed field
             self._crop_gain = (scale / self._bundle.flat[c0:c0 + side, c0:c0 + side]).astype(np.float32)
@@ -447,14 +466,15 @@ class PcleImager:
         cores *= np.float32(cfg.photons_peak_e * self.collection(distance_m))
         b = self._bundle
         raw = (b.emit @ cores).reshape(b.shape)  # >= 0: every operator is non-negative
-        # Detector noise: a window of the pre-drawn Gaussian bank at a per-frame offset.
+        # Detector noise: a window of the pre-drawn Gaussian bank at a per-frame offset (pixel
+        # (i, j) of the work window always meets bank value (o1 + i, o2 + j)), on the read window.
         o1, o2 = self._noise_offsets(self._frame_index)
         self._frame_index += 1
-        n = self.work_px
-        sd = np.add(raw, np.float32(cfg.read_noise_e**2), out=self._noisy)
+        r0, r1 = self._read
+        noisy = raw[r0:r1, r0:r1]
+        sd = np.add(noisy, np.float32(cfg.read_noise_e**2), out=self._noisy)
         cv2.sqrt(sd, dst=sd)
-        cv2.accumulateProduct(sd, self._bank[o1:o1 + n, o2:o2 + n], raw)  # raw += sd * z
-        noisy = raw
+        cv2.accumulateProduct(sd, self._bank[o1 + r0:o1 + r1, o2 + r0:o2 + r1], noisy)  # raw += sd * z
         if cfg.raw_output:
             out = noisy * np.float32(1.0 / cfg.full_scale_e)
             return np.clip(out, 0.0, 1.0, out=out)
@@ -462,8 +482,8 @@ class PcleImager:
         if cfg.core_removal == "gaussian":
             proc = cv2.GaussianBlur(noisy, (0, 0), self._removal_sigma_px, dst=self._filtered,
                                     borderType=cv2.BORDER_REPLICATE)
-        c0, side = self._crop0, self.crop_px
-        out = np.multiply(proc[c0:c0 + side, c0:c0 + side], self._crop_gain, out=self._cropped)
+        c0, side = self._crop0 - r0, self.crop_px
+        out = cv2.multiply(proc[c0:c0 + side, c0:c0 + side], self._crop_gain, dst=self._cropped)
         if cfg.black_level_e > 0.0:
             np.subtract(out, np.float32(cfg.black_level_e / cfg.full_scale_e), out=out)
         b_n = cfg.output_bin_n

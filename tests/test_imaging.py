@@ -176,3 +176,26 @@ def test_read_window_covers_the_core_removal_kernel(imager: PcleImager) -> None:
     k = _gaussian_radius_px(sigma)
     assert not np.array_equal(full, cv2.GaussianBlur(x, (2 * k - 1, 2 * k - 1), sigma, borderType=cv2.BORDER_REPLICATE))
     assert np.array_equal(full, cv2.GaussianBlur(x, (2 * k + 1, 2 * k + 1), sigma, borderType=cv2.BORDER_REPLICATE))
+
+
+def test_probe_at_rest_reuses_the_core_light_only() -> None:
+    """Same inputs: the core light of the last frame is reused; the frame is what a fresh
+    computation gives, with new noise; another texture is never served from the cache."""
+    import copy
+
+    a, b = PcleImager(ImagingConfig(), 0), PcleImager(ImagingConfig(), 0)
+    pose = (0.72e-3, (1e-4, -2e-4), 0.3, (2e-3, 1e-3))
+    a.render(*pose)
+    b.render(*pose)
+    light = a._last_light
+    again = a.render(*pose)
+    assert a._last_light is light  # reused
+    b._last_light = None  # forces the full computation
+    fresh = b.render(*pose)
+    assert np.array_equal(again, fresh)
+    assert not np.array_equal(again, a.render(0.72e-3, (1e-4, -2e-4), 0.3, (2e-3, 0.0)))
+    tex = copy.copy(a.texture)
+    tex.levels = [np.full_like(level, 0.5) for level in a.texture.levels]
+    a.texture = tex
+    a.render(*pose)
+    assert a._last_light is not light and a._last_light[0][-1] is tex

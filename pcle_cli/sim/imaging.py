@@ -214,6 +214,8 @@ class PcleImager:
         bank_rng = np.random.default_rng([self.seed, NOISE_BANK_STREAM])
         self._bank = bank_rng.standard_normal((2 * self.work_px, 2 * self.work_px), dtype=np.float32)
         self._levels: dict[int, _LevelGrid] = {}
+        #: (inputs, photo-electrons per core) of the last frame (see :meth:`_core_light`).
+        self._last_light: tuple[tuple[object, ...], np.ndarray] | None = None
         n = self.work_px
         c0, side = self._crop0, self.crop_px
         # Read window: the pixels of the work window the output depends on (the whole window
@@ -422,6 +424,34 @@ class PcleImager:
         o1, o2 = self._offset_block[1][row]
         return o1, o2
 
+    def _core_light(self, distance_m: float, xy_m: np.ndarray, roll_rad: float,
+                    speed_m_s: np.ndarray) -> np.ndarray:
+        """Photo-electrons per core (before the detector noise) for a pose; read-only result.
+
+        Confocal integral + non-confocal glow (proportional to the mean light), times the
+        photon count and the axial collection, in core space. A probe at rest renders the
+        same pose frame after frame: the last result is kept and reused for the same inputs
+        (and the same texture), only the noise differs.
+        """
+        key = (float(distance_m), float(xy_m[0]), float(xy_m[1]), float(roll_rad),
+               float(speed_m_s[0]), float(speed_m_s[1]), self.texture)
+        last = self._last_light
+        if last is not None and last[0] == key:
+            return last[1]
+        img, grid = self._optical_grid(distance_m, xy_m, roll_rad, speed_m_s)
+        pixels = img.reshape(-1)
+        cores = grid.integrate @ pixels
+        if self._core_glow is not None:
+            if grid.factor == 1:  # the window mean: a plain mean of the grid's centre
+                o, n = (grid.m - self.work_px) // 2, self.work_px
+                mean = cv2.sumElems(img[o:o + n, o:o + n])[0] / (n * n)
+            else:
+                mean = float(grid.mean_weights @ pixels)
+            cores += np.float32(mean) * self._core_glow
+        cores *= np.float32(self.cfg.photons_peak_e * self.collection(distance_m))
+        self._last_light = (key, cores)
+        return cores
+
     # ------------------------------------------------------------------ render
 
     def render(self, distance_m: float, tissue_xy_m: tuple[float, float] | np.ndarray = (0.0, 0.0),
@@ -451,19 +481,7 @@ class PcleImager:
         if v.size == 1:  # a speed without direction: along the frame's x axis
             v = np.array([float(v[0]), 0.0])
         v = v[:2]
-        img, grid = self._optical_grid(distance_m, xy, roll_rad, v)
-        pixels = img.reshape(-1)
-        # Light per core: confocal integral + non-confocal glow (proportional to the mean
-        # light), times the photon count and the axial collection, in core space.
-        cores = grid.integrate @ pixels
-        if self._core_glow is not None:
-            if grid.factor == 1:  # the window mean: a plain mean of the grid's centre
-                o, n = (grid.m - self.work_px) // 2, self.work_px
-                mean = cv2.sumElems(img[o:o + n, o:o + n])[0] / (n * n)
-            else:
-                mean = float(grid.mean_weights @ pixels)
-            cores += np.float32(mean) * self._core_glow
-        cores *= np.float32(cfg.photons_peak_e * self.collection(distance_m))
+        cores = self._core_light(distance_m, xy, roll_rad, v)
         b = self._bundle
         raw = (b.emit @ cores).reshape(b.shape)  # >= 0: every operator is non-negative
         # Detector noise: a window of the pre-drawn Gaussian bank at a per-frame offset (pixel

@@ -199,3 +199,17 @@ def test_probe_at_rest_reuses_the_core_light_only() -> None:
     a.texture = tex
     a.render(*pose)
     assert a._last_light is not light and a._last_light[0][-1] is tex
+
+
+def test_axial_motion_reuses_the_warp() -> None:
+    """Same position and roll at another distance (same level): the kept warp gives the frame
+    a fresh warp gives."""
+    a, b = PcleImager(ImagingConfig(), 0), PcleImager(ImagingConfig(), 0)
+    for d_mm in (0.70, 0.74):
+        assert a._pyramid_level(a.blur_sigma_um(d_mm * 1e-3)) == 0
+        fa = a.render(d_mm * 1e-3, (3e-4, 1e-4), 0.7, (1e-3, 0.0))
+        for grid in b._levels.values():
+            grid.warp_key[0] = None  # forces the warp
+        fb = b.render(d_mm * 1e-3, (3e-4, 1e-4), 0.7, (1e-3, 0.0))
+        assert np.array_equal(fa, fb)
+    assert a._levels[0].warp_key[0] is not None and a._levels[0].warp_key[0][0] is a.texture

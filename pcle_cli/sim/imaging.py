@@ -162,6 +162,8 @@ class _LevelGrid:
     m: int  # grid side
     integrate: sp.csr_matrix  # (cores, m*m): core integration of the up-sampled, cropped grid
     mean_weights: np.ndarray  # (m*m,): mean of the up-sampled, cropped grid over the window
+    warped: np.ndarray  # (m, m) the texture warped to the grid, kept for the next frame
+    warp_key: list[object]  # [inputs of ``warped``]: texture, position, roll
     buf: np.ndarray  # (m, m) working buffers
     buf2: np.ndarray
     scratch: dict[int, np.ndarray]  # reused buffers of the split motion filter
@@ -367,7 +369,7 @@ class PcleImager:
         integrate = (self._bundle.integrate.astype(np.float64) @ up).astype(np.float32).tocsr()
         integrate.eliminate_zeros()
         mean_w = np.asarray(up.sum(axis=0)).ravel() / float(n * n)
-        grid = _LevelGrid(f, m, integrate, mean_w.astype(np.float32),
+        grid = _LevelGrid(f, m, integrate, mean_w.astype(np.float32), np.empty((m, m), np.float32), [None],
                           np.empty((m, m), np.float32), np.empty((m, m), np.float32), {})
         self._levels[k] = grid
         return grid
@@ -382,19 +384,24 @@ class PcleImager:
         m = grid.m
         grid_um = self.px_um * (1 << k)
         scale = grid_um / (tex.level_px_m(k) * 1e6)
-        cx, cy = tex.to_level_px(xy_m, k)
-        ca, sa = math.cos(roll_rad), math.sin(roll_rad)
-        # Map grid pixel (u, v) about the grid centre to level pixels, rotated by roll.
-        u0 = (m - 1) / 2.0
-        a = np.array([[scale * ca, -scale * sa, 0.0], [scale * sa, scale * ca, 0.0]])
-        a[0, 2] = cx - (a[0, 0] * u0 + a[0, 1] * u0)
-        a[1, 2] = cy - (a[1, 0] * u0 + a[1, 1] * u0)
-        img = cv2.warpAffine(tex.levels[k], a, (m, m), dst=grid.buf,
-                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT101)
+        # The warp depends on the pose only: a probe moving along its axis alone reuses it.
+        warp_key = (tex, float(xy_m[0]), float(xy_m[1]), float(roll_rad))
+        img = grid.warped
+        if grid.warp_key[0] != warp_key:
+            cx, cy = tex.to_level_px(xy_m, k)
+            ca, sa = math.cos(roll_rad), math.sin(roll_rad)
+            # Map grid pixel (u, v) about the grid centre to level pixels, rotated by roll.
+            u0 = (m - 1) / 2.0
+            a = np.array([[scale * ca, -scale * sa, 0.0], [scale * sa, scale * ca, 0.0]])
+            a[0, 2] = cx - (a[0, 0] * u0 + a[0, 1] * u0)
+            a[1, 2] = cy - (a[1, 0] * u0 + a[1, 1] * u0)
+            cv2.warpAffine(tex.levels[k], a, (m, m), dst=img,
+                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT101)
+            grid.warp_key[0] = warp_key
         intrinsic_px = _LEVEL_SIGMA_PX if k > 0 else 0.35
         resid_px = math.sqrt(max(0.0, (sigma_um / grid_um) ** 2 - intrinsic_px**2))
         if resid_px > 0.2:
-            cv2.GaussianBlur(img, (0, 0), resid_px, dst=img, borderType=cv2.BORDER_REFLECT)
+            img = cv2.GaussianBlur(img, (0, 0), resid_px, dst=grid.buf, borderType=cv2.BORDER_REFLECT)
         # Motion blur: tissue moves by -v relative to the probe; express in the rotated grid.
         speed = float(np.hypot(speed_m_s[0], speed_m_s[1]))
         length_px = speed * self.cfg.exposure_s * 1e6 / grid_um

@@ -58,7 +58,11 @@ noise is linear and is kept in the cheapest space: the glow (a multiple of the m
 light), the photon count and the axial collection act on the core vector; the bilinear
 up-sampling of a coarse pyramid level and the crop to the window are folded into a
 per-level sparse integration operator, built once; flat-field division and scaling are
-one multiply by a precomputed field of the crop; buffers are preallocated.
+one multiply by a precomputed field of the crop; buffers are preallocated. The detector
+noise and the core removal run on the read window only (the crop plus the reach of
+OpenCV's kernel, 374 px). Each level keeps its last texture warp (reused while only the
+distance or the velocity changes) and the imager its last core light (reused for repeated
+inputs, a probe at rest); both give the values a fresh computation gives.
 
 Calibration (``pcle sweep``, default profile, seeds 0-3): the blur sigma
 ``hypot(psf_floor_um, defocus_slope |d - d_opt| / 2)`` with the 1.2 um floor and a

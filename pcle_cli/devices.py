@@ -25,6 +25,7 @@ from pcle_cli.sim.force_sensor import ForceSensor
 from pcle_cli.sim.world import World
 
 ZERO6 = np.zeros(6)
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 class ManualDevice:
@@ -122,20 +123,23 @@ class MTMDevice:
 
     def update(self, intent: HandIntent, world: World, dt_s: float) -> None:
         """Hand force on the MTM, clutch, and the haptic torque for the next physics ticks."""
-        p_mtm, r_mtm = self.mtm.tip_pose()
-        v_mtm = self.mtm.tip_velocity()[:3]
+        mtm = self.mtm
+        # one joint-state read for the pose, the twist, the Jacobian and the gravity torque
+        # (the arm does not move within the tick); read-only arrays
+        p_mtm, r_mtm, twist, jac, tau_gc = mtm.haptic_state()
+        v_mtm = twist[:3]
         action = self.hand.step(intent, p_mtm, v_mtm, dt_s)
         self.pedal = bool(action.clutch)
-        self.mtm.apply_hand_force(action.force_n)
+        mtm.apply_hand_force(action.force_n)
         p_sher, r_sher = world.robot.tip_pose()
         self.mapping.clutch(self.pedal, p_mtm, p_sher)
         if self.pedal:
-            wrench = compliance_wrench(np.zeros(3), np.zeros(3), v_mtm, 0.0, self.b, 0.0)
+            wrench = compliance_wrench(_ZERO3, _ZERO3, v_mtm, 0.0, self.b, 0.0)
         else:
             eps, theta = self.mapping.tracking_error(p_mtm, r_mtm, p_sher, r_sher)
             eps_m, theta_m = self.mapping.error_in_mtm(eps, theta)
             wrench = compliance_wrench(eps_m, theta_m, v_mtm, self.k_p, self.b, self.k_r)
-        self.mtm.apply_torque(haptic_torque(self.mtm.jacobian(), wrench, self.mtm.gravity_torque()))
+        mtm.apply_torque(haptic_torque(jac, wrench, tau_gc))
 
     def sensor_wrench(self) -> np.ndarray:
         """The SHER's handle is not touched in teleoperation."""

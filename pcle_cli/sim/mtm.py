@@ -30,6 +30,8 @@ Array = NDArray[np.float64]
 
 #: The dVRK's MTM home configuration (all joints at zero).
 MTM_HOME_Q = np.zeros(len(MTM_DH))
+#: Below this magnitude a handful of values and their sum are surely finite.
+_HUGE = 1e300
 
 
 class VirtualMTM:
@@ -43,9 +45,10 @@ class VirtualMTM:
     """
 
     def __init__(self, client_id: int, cfg: TeleopConfig | None = None, q0: ArrayLike | None = None) -> None:
+        # pure functions of the joint state, cached by its exact bytes (several reads per control tick);
+        # the cached arrays are read-only, the public getters return copies
         self._fk_key: bytes = b""
         self._fk: tuple[Array, Array] = (np.zeros(3), np.eye(3))
-        # pure functions of the joint state, cached by its exact bytes (several reads per control tick)
         self._jac_key: bytes = b""
         self._jac: Array = np.zeros((6, 0))
         self._grav_key: bytes = b""
@@ -84,10 +87,9 @@ class VirtualMTM:
                                     forces=[0.0] * self.n, physicsClientId=self.client)
         self._zeros = [0.0] * self.n
         self._effort = np.array([lk.effort_nm for lk in MTM_DH])
-        self._tau_cmd = np.zeros(self.n)
-        self._tau_list = self._tau_cmd.tolist()
-        self._f_hand = np.zeros(3)
-        self._f_list = self._f_hand.tolist()
+        self._effort_list = self._effort.tolist()
+        self._tau_list = [0.0] * self.n  # the held torque command, N m
+        self._f_list = [0.0, 0.0, 0.0]  # the held hand force, N, MTM base frame
         self._f_nonzero = False
         self._tau_sent = False
         self._f_sent = False
@@ -110,6 +112,11 @@ class VirtualMTM:
         states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
         return np.array([s[1] for s in states])
 
+    def _state(self) -> tuple[Array, Array]:
+        """Joint positions and velocities (n,) from one PyBullet read."""
+        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
     def tip_pose(self) -> tuple[Array, Array]:
         """Handle pose ``(p (3,) m, R (3, 3))`` in the MTM base frame.
 
@@ -117,12 +124,18 @@ class VirtualMTM:
         same kinematics as the loaded URDF; PyBullet's ``getLinkState`` rounds link frames
         to single precision, about 0.1 um here).
         """
-        q = self.q()
-        key = q.tobytes()
+        pos, R = self._pose_at(self.q())
+        return pos.copy(), R.copy()
+
+    def _pose_at(self, qv: Array) -> tuple[Array, Array]:
+        """The handle pose at ``qv`` (n,), cached by the exact joint values; read-only arrays."""
+        key = qv.tobytes()
         if key != self._fk_key:
-            M = dh_forward_kinematics(q)
-            self._fk_key, self._fk = key, (M[:3, 3].copy(), M[:3, :3].copy())
-        return self._fk[0].copy(), self._fk[1].copy()
+            M = dh_forward_kinematics(qv)
+            pos, R = M[:3, 3].copy(), M[:3, :3].copy()
+            pos.flags.writeable = R.flags.writeable = False
+            self._fk_key, self._fk = key, (pos, R)
+        return self._fk
 
     def link_state_pose(self) -> tuple[Array, Array]:
         """The handle pose as PyBullet reports it (single precision), MTM base frame."""
@@ -132,13 +145,27 @@ class VirtualMTM:
 
     def tip_velocity(self) -> Array:
         """Handle twist ``[v (m/s); w (rad/s)]`` (6,) in the MTM base frame (``J qd``)."""
-        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        qv = np.array([s[0] for s in states])
-        qdv = np.array([s[1] for s in states])
+        return self._velocity_at(*self._state()).copy()
+
+    def _velocity_at(self, qv: Array, qdv: Array) -> Array:
+        """The handle twist at ``(qv, qdv)``, cached by the exact joint state; read-only array."""
         key = qv.tobytes() + qdv.tobytes()
         if key != self._vel_key:
-            self._vel_key, self._vel = key, self._jacobian_at(qv) @ qdv
-        return self._vel.copy()
+            vel = self._jacobian_at(qv).dot(qdv)  # the same BLAS product as ``J @ qd``
+            vel.flags.writeable = False
+            self._vel_key, self._vel = key, vel
+        return self._vel
+
+    def haptic_state(self) -> tuple[Array, Array, Array, Array, Array]:
+        """``(p (3,), R (3, 3), twist (6,), J (6, n), tau_gc (n,))`` at the current state, one PyBullet read.
+
+        The values of :meth:`tip_pose`, :meth:`tip_velocity`, :meth:`jacobian` and
+        :meth:`gravity_torque`, for the haptic controller's tick; the arrays are the
+        read-only cached ones (copy them to modify).
+        """
+        qv, qdv = self._state()
+        pos, R = self._pose_at(qv)
+        return pos, R, self._velocity_at(qv, qdv), self._jacobian_at(qv), self._gravity_at(qv)
 
     def jacobian(self, q: ArrayLike | None = None) -> Array:
         """Geometric Jacobian (6, n) of the handle in the MTM base (rows ``[v; w]``).
@@ -149,23 +176,29 @@ class VirtualMTM:
         return self._jacobian_at(qv).copy()
 
     def _jacobian_at(self, qv: Array) -> Array:
-        """The Jacobian at ``qv`` (n,), cached by the exact joint values; do not modify the result."""
+        """The Jacobian at ``qv`` (n,), cached by the exact joint values; read-only array."""
         key = qv.tobytes()
         if key != self._jac_key:
             lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], qv.tolist(), self._zeros,
                                            self._zeros, physicsClientId=self.client)
-            self._jac_key, self._jac = key, np.vstack([np.asarray(lin), np.asarray(ang)])
+            jac = np.array((*lin, *ang), dtype=float)
+            jac.flags.writeable = False
+            self._jac_key, self._jac = key, jac
         return self._jac
 
     def gravity_torque(self) -> Array:
         """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration."""
-        qv = self.q()
+        return self._gravity_at(self.q()).copy()
+
+    def _gravity_at(self, qv: Array) -> Array:
+        """The gravity torques at ``qv`` (n,), cached by the exact joint values; read-only array."""
         key = qv.tobytes()
         if key != self._grav_key:
-            tau = p.calculateInverseDynamics(self.body, qv.tolist(), self._zeros, self._zeros,
-                                             physicsClientId=self.client)
-            self._grav_key, self._grav = key, np.asarray(tau, dtype=float)
-        return self._grav.copy()
+            tau = np.array(p.calculateInverseDynamics(self.body, qv.tolist(), self._zeros, self._zeros,
+                                                      physicsClientId=self.client), dtype=float)
+            tau.flags.writeable = False
+            self._grav_key, self._grav = key, tau
+        return self._grav
 
     # ------------------------------------------------------------------ actuation
     def apply_torque(self, tau: ArrayLike) -> None:
@@ -173,12 +206,15 @@ class VirtualMTM:
 
         Call it at most once per physics step: PyBullet adds up torques given before one step.
         """
-        t = np.asarray(tau, dtype=float).reshape(self.n)
-        if not np.isfinite(t.sum()):
-            t = np.zeros(self.n)
-        self._tau_cmd = np.clip(t, -self._effort, self._effort)
-        self._tau_list = self._tau_cmd.tolist()  # re-sent before every physics step until the next command
-        self._send_torque()
+        t = np.asarray(tau, dtype=float).reshape(self.n).tolist()
+        if all(abs(x) < _HUGE for x in t):  # finite, and so is their sum: clip in Python floats
+            self._tau_list = [-e if x < -e else (e if x > e else x) for x, e in zip(t, self._effort_list)]
+        else:
+            tv = np.asarray(t, dtype=float)
+            if not np.isfinite(tv.sum()):
+                tv = np.zeros(self.n)
+            self._tau_list = np.clip(tv, -self._effort, self._effort).tolist()
+        self._send_torque()  # and re-sent before every physics step until the next command
 
     def apply_hand_force(self, f_base: ArrayLike) -> None:
         """Push on the handle with the force ``f_base`` (3,), N, MTM base frame, and hold it.
@@ -186,10 +222,11 @@ class VirtualMTM:
         Call it at most once per physics step: like PyBullet's external forces, two calls
         before one step add up.
         """
-        f = np.asarray(f_base, dtype=float).reshape(3)
-        self._f_hand = f if np.isfinite(f.sum()) else np.zeros(3)
-        self._f_list = self._f_hand.tolist()
-        self._f_nonzero = bool(np.any(self._f_hand != 0.0))
+        f = np.asarray(f_base, dtype=float).reshape(3).tolist()
+        if not all(abs(x) < _HUGE for x in f) and not np.isfinite(np.sum(f)):
+            f = [0.0, 0.0, 0.0]
+        self._f_list = f
+        self._f_nonzero = f != [0.0, 0.0, 0.0]
         self._send_force()
 
     def pre_step(self) -> None:

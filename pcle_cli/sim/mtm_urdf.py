@@ -21,6 +21,7 @@ the child link frame is the DH frame ``i-1`` rotated by ``q_i + offset_i``.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass
 
@@ -149,9 +150,46 @@ def mtm_urdf(links: tuple[DHLink, ...] = MTM_DH, joint_damping_nms_per_rad: floa
     return "\n".join(out) + "\n"
 
 
+@functools.lru_cache(maxsize=8)
+def _dh_chain(links: tuple[DHLink, ...]) -> tuple[np.ndarray, tuple[np.ndarray | None, ...]]:
+    """The joint offsets (n,) and the constant parts ``Tz(d) Tx(a) Rx(alpha)`` of ``links``.
+
+    A constant part that equals the identity is ``None``: multiplying by it is skipped.
+    """
+    offsets = np.array([link.offset_rad for link in links], dtype=float)
+    consts = tuple(None if np.array_equal(C, _I4) else C for C in map(_const_part, links))
+    return offsets, consts
+
+
+_I4 = np.eye(4)
+
+
 def dh_forward_kinematics(q: np.ndarray, links: tuple[DHLink, ...] = MTM_DH) -> np.ndarray:
-    """The 4x4 pose of the last DH frame (the handle) in the MTM base (for checking)."""
-    M = np.eye(4)
-    for link, qi in zip(links, np.asarray(q, dtype=float).ravel(), strict=True):
-        M = M @ _rz(qi + link.offset_rad) @ _const_part(link)
-    return M
+    """The 4x4 pose of the last DH frame (the handle) in the MTM base.
+
+    ``prod_i Rz(q_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``, evaluated left to right
+    with the same matrix products as the literal ``M = I; M = M @ Rz @ C`` loop, so the
+    result is bit-identical to it; only the work around the products is cut: the constant
+    parts are cached, the ``Rz`` of all joints are filled at once, and the products by an
+    identity (the leading ``I``, a constant part without offsets) are replaced by
+    ``+ 0.0`` (exactly what BLAS returns for ``X @ I``: ``X`` with ``-0.0`` turned into
+    ``+0.0``).
+    """
+    offsets, consts = _dh_chain(links)
+    qv = np.asarray(q, dtype=float).ravel()
+    if qv.shape != offsets.shape:
+        raise ValueError(f"dh_forward_kinematics: expected {offsets.size} joint values, got {qv.size}")
+    theta = qv + offsets
+    c, s = np.cos(theta), np.sin(theta)
+    rz = np.zeros((qv.size, 4, 4))
+    rz[:, 0, 0] = c
+    rz[:, 0, 1] = -s
+    rz[:, 1, 0] = s
+    rz[:, 1, 1] = c
+    rz[:, 2, 2] = 1.0
+    rz[:, 3, 3] = 1.0
+    M: np.ndarray | None = None
+    for Rz, C in zip(rz, consts):
+        M = Rz + 0.0 if M is None else M.dot(Rz)
+        M = M + 0.0 if C is None else M.dot(C)
+    return _I4.copy() if M is None else M

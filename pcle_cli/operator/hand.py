@@ -22,9 +22,11 @@ decides the device, never the parameters.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import OperatorConfig
@@ -33,6 +35,45 @@ from pcle_cli.profile import OperatorConfig
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v * (limit / n) if n > limit else v
+
+
+def _floats3(v: ArrayLike) -> list[float]:
+    """A 3-vector as a list of Python floats."""
+    return np.asarray(v, dtype=float).reshape(3).tolist()
+
+
+def _norm_gt(v: Sequence[float], limit: float) -> bool:
+    """Exactly ``np.linalg.norm(v) > limit`` for a 3-vector of floats, mostly without numpy.
+
+    NumPy's norm (``sqrt`` of a BLAS dot, fused multiply-adds) and the plain
+    ``sqrt(x*x + y*y + z*z)`` differ by a few ulps at most, so the plain value decides
+    unless it is within ``1e-12`` (relative) of the limit; then NumPy does.
+    """
+    x, y, z = v
+    n = math.sqrt(x * x + y * y + z * z)
+    margin = 1e-12 * abs(limit) + 1e-300
+    if n > limit + margin:
+        return True
+    if n < limit - margin:
+        return False
+    return bool(np.linalg.norm(np.array(v, dtype=float)) > limit)  # too close to call (or not finite)
+
+
+def _clip_norm3(v: list[float], limit: float) -> list[float]:
+    """:func:`_clip_norm` on a 3-vector of floats (bit-identical to it)."""
+    if not _norm_gt(v, limit):
+        return v
+    scale = limit / float(np.linalg.norm(np.array(v, dtype=float)))
+    return [a * scale for a in v]
+
+
+def _rotate3(R: np.ndarray, identity: bool, v: ArrayLike) -> list[float]:
+    """``R @ v`` as floats; for the identity ``v + 0.0``, which is what BLAS returns for finite ``v``."""
+    if identity:
+        x, y, z = _floats3(v)
+        if math.isfinite(x + y + z):
+            return [x + 0.0, y + 0.0, z + 0.0]
+    return (R @ np.asarray(v, dtype=float)).tolist()
 
 
 class ManualHand:
@@ -83,15 +124,22 @@ class HandleImpedance:
         return f, f / self.k
 
     def force_n(self, intent: HandIntent, handle_p_m: np.ndarray, handle_v_m_s: np.ndarray, dt_s: float) -> np.ndarray:
-        """Force of the hand on the handle after ``dt_s`` with ``intent`` [N, base frame]."""
+        """Force of the hand on the handle after ``dt_s`` with ``intent`` [N, base frame].
+
+        Computed on Python floats, element by element as the vector formulas (bit-identical
+        to them).
+        """
         cfg = self.cfg
-        v = intent.velocity_m_s
-        _, target = self.steady_state(v)
+        alpha, k = self.alpha, self.k
+        v = _floats3(intent.velocity_m_s)
+        target = [a / alpha / k for a in v]  # the steady-state lead (see steady_state)
         a = 1.0 - math.exp(-dt_s / cfg.grip_time_constant_s)
-        self.lead_m = _clip_norm(self.lead_m + a * (target - self.lead_m), cfg.max_hand_force_n / self.k)
-        x_rel = self.lead_m + intent.tremor_m
-        v_rel = v + intent.tremor_v_m_s - np.asarray(handle_v_m_s, dtype=float)
-        return _clip_norm(self.k * x_rel + self.b * v_rel, cfg.max_hand_force_n)
+        lead = _clip_norm3([d + a * (t - d) for d, t in zip(_floats3(self.lead_m), target)], cfg.max_hand_force_n / k)
+        self.lead_m = np.array(lead)
+        b = self.b
+        return np.array(_clip_norm3([k * (d + t) + b * (vi + tv - hv) for d, t, vi, tv, hv in
+                                     zip(lead, _floats3(intent.tremor_m), v, _floats3(intent.tremor_v_m_s),
+                                         _floats3(handle_v_m_s))], cfg.max_hand_force_n))
 
 
 @dataclass(frozen=True)
@@ -128,6 +176,16 @@ class MTMHand:
         self.x_hand_m = np.zeros(3)
         self.centre_m = np.zeros(3)
 
+    @property
+    def R(self) -> np.ndarray:
+        """The mapping rotation ``R_mtm_sher`` (3, 3)."""
+        return self._R
+
+    @R.setter
+    def R(self, value: np.ndarray) -> None:
+        self._R = value
+        self._R_identity = bool(np.array_equal(value, np.eye(3)))
+
     def reset(self, mtm_p_m: np.ndarray) -> None:
         """Grip the MTM at ``mtm_p_m``; that is the centre of the comfortable workspace."""
         self.x_hand_m = np.asarray(mtm_p_m, dtype=float).reshape(3).copy()
@@ -135,25 +193,42 @@ class MTMHand:
         self.clutch = False
 
     def step(self, intent: HandIntent, mtm_p_m: np.ndarray, mtm_v_m_s: np.ndarray, dt_s: float) -> MTMAction:
-        """Advance ``dt_s``: move the intended hand position, clutch if needed, return the force."""
+        """Advance ``dt_s``: move the intended hand position, clutch if needed, return the force.
+
+        Computed on Python floats, element by element as the vector formulas (bit-identical
+        to them; the norms compared with limits are decided exactly, see :func:`_norm_gt`).
+        """
         cfg = self.cfg
+        R, ident = self._R, self._R_identity
         radius = cfg.mtm_workspace_radius_mm * 1e-3
+        x_hand = _floats3(self.x_hand_m)
+        v_hand: list[float] = [0.0, 0.0, 0.0]
         if not self.clutch:
-            v_hand = self.R @ intent.velocity_m_s / self.beta
-            self.x_hand_m = self.x_hand_m + v_hand * dt_s
-            if np.linalg.norm(self.x_hand_m - self.centre_m) > radius:
+            beta = self.beta
+            v_hand = [a / beta for a in _rotate3(R, ident, intent.velocity_m_s)]
+            x_hand = [x + v * dt_s for x, v in zip(x_hand, v_hand)]
+            if _norm_gt([x - c for x, c in zip(x_hand, _floats3(self.centre_m))], radius):
                 self.clutch = True
         if self.clutch:
-            back = self.centre_m - self.x_hand_m
-            dist = float(np.linalg.norm(back))
+            back = [c - x for c, x in zip(_floats3(self.centre_m), x_hand)]
+            dist = float(np.linalg.norm(np.array(back)))
             step = cfg.mtm_reposition_speed_mm_s * 1e-3 * dt_s
-            v_hand = back / dist * min(step, dist) / dt_s if dist > 0 else np.zeros(3)
-            self.x_hand_m = self.x_hand_m + v_hand * dt_s
+            if dist > 0:
+                move = min(step, dist)
+                v_hand = [a / dist * move / dt_s for a in back]
+            else:
+                v_hand = [0.0, 0.0, 0.0]
+            x_hand = [x + v * dt_s for x, v in zip(x_hand, v_hand)]
             if dist <= max(0.05 * radius, step):
                 self.clutch = False
-        lead = _clip_norm(self.x_hand_m - np.asarray(mtm_p_m, dtype=float), cfg.max_hand_force_n / self.k)
-        self.x_hand_m = np.asarray(mtm_p_m, dtype=float) + lead
-        x_rel = lead + self.R @ intent.tremor_m
-        v_rel = v_hand + self.R @ intent.tremor_v_m_s - np.asarray(mtm_v_m_s, dtype=float)
-        force = _clip_norm(self.k * x_rel + self.b * v_rel, cfg.max_hand_force_n)
-        return MTMAction(force, self.clutch, self.x_hand_m.copy())
+        p_mtm = _floats3(mtm_p_m)
+        lead = _clip_norm3([x - p for x, p in zip(x_hand, p_mtm)], cfg.max_hand_force_n / self.k)
+        x_hand = [p + d for p, d in zip(p_mtm, lead)]
+        self.x_hand_m = np.array(x_hand)
+        tremor = _rotate3(R, ident, intent.tremor_m)
+        tremor_v = _rotate3(R, ident, intent.tremor_v_m_s)
+        k, b = self.k, self.b
+        force = _clip_norm3([k * (d + t) + b * (v + tv - mv)
+                             for d, t, v, tv, mv in zip(lead, tremor, v_hand, tremor_v, _floats3(mtm_v_m_s))],
+                            cfg.max_hand_force_n)
+        return MTMAction(np.array(force), self.clutch, np.array(x_hand))

@@ -1,0 +1,163 @@
+"""The float fast paths of the input devices against the straightforward numpy formulas, bit for bit.
+
+The reference functions here are the previous (vectorised) implementations, kept verbatim;
+the fast paths must give the same bytes, signed zeros included.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pcle_cli.operator.hand import HandleImpedance, MTMHand, _norm_gt
+from pcle_cli.operator.model import HandIntent
+from pcle_cli.profile import OperatorConfig
+from pcle_cli.sim.mtm_urdf import MTM_DH, _const_part, _rz, dh_forward_kinematics
+
+ROT_Z90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _same(a: object, b: object) -> bool:
+    return np.asarray(a, dtype=float).tobytes() == np.asarray(b, dtype=float).tobytes()
+
+
+# ---------------------------------------------------------------- references (previous code)
+def ref_fk(q: np.ndarray) -> np.ndarray:
+    M = np.eye(4)
+    for link, qi in zip(MTM_DH, np.asarray(q, dtype=float).ravel(), strict=True):
+        M = M @ _rz(qi + link.offset_rad) @ _const_part(link)
+    return M
+
+
+def ref_clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (limit / n) if n > limit else v
+
+
+class RefMTMHand:
+    def __init__(self, cfg: OperatorConfig, beta: float, R: np.ndarray) -> None:
+        self.cfg, self.beta, self.R = cfg, beta, R
+        self.k, self.b = cfg.hand_stiffness_n_per_m, cfg.hand_damping_n_s_per_m
+        self.clutch = False
+        self.x_hand_m = np.zeros(3)
+        self.centre_m = np.zeros(3)
+
+    def reset(self, p: np.ndarray) -> None:
+        self.x_hand_m = np.asarray(p, dtype=float).copy()
+        self.centre_m = self.x_hand_m.copy()
+        self.clutch = False
+
+    def step(self, intent: HandIntent, mtm_p_m: np.ndarray, mtm_v_m_s: np.ndarray, dt_s: float):
+        cfg = self.cfg
+        radius = cfg.mtm_workspace_radius_mm * 1e-3
+        if not self.clutch:
+            v_hand = self.R @ intent.velocity_m_s / self.beta
+            self.x_hand_m = self.x_hand_m + v_hand * dt_s
+            if np.linalg.norm(self.x_hand_m - self.centre_m) > radius:
+                self.clutch = True
+        if self.clutch:
+            back = self.centre_m - self.x_hand_m
+            dist = float(np.linalg.norm(back))
+            step = cfg.mtm_reposition_speed_mm_s * 1e-3 * dt_s
+            v_hand = back / dist * min(step, dist) / dt_s if dist > 0 else np.zeros(3)
+            self.x_hand_m = self.x_hand_m + v_hand * dt_s
+            if dist <= max(0.05 * radius, step):
+                self.clutch = False
+        lead = ref_clip_norm(self.x_hand_m - np.asarray(mtm_p_m, dtype=float), cfg.max_hand_force_n / self.k)
+        self.x_hand_m = np.asarray(mtm_p_m, dtype=float) + lead
+        x_rel = lead + self.R @ intent.tremor_m
+        v_rel = v_hand + self.R @ intent.tremor_v_m_s - np.asarray(mtm_v_m_s, dtype=float)
+        force = ref_clip_norm(self.k * x_rel + self.b * v_rel, cfg.max_hand_force_n)
+        return force, self.clutch, self.x_hand_m.copy()
+
+
+def ref_handle_force(hand: HandleImpedance, lead: np.ndarray, intent: HandIntent, v_handle: np.ndarray,
+                     dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    cfg = hand.cfg
+    v = intent.velocity_m_s
+    target = np.asarray(v, dtype=float) / hand.alpha / hand.k
+    a = 1.0 - math.exp(-dt_s / cfg.grip_time_constant_s)
+    lead = ref_clip_norm(lead + a * (target - lead), cfg.max_hand_force_n / hand.k)
+    x_rel = lead + intent.tremor_m
+    v_rel = v + intent.tremor_v_m_s - np.asarray(v_handle, dtype=float)
+    return ref_clip_norm(hand.k * x_rel + hand.b * v_rel, cfg.max_hand_force_n), lead
+
+
+def _intent(rng: np.random.Generator, speed: float, tremor: float) -> HandIntent:
+    v = rng.normal(size=3) * speed
+    if rng.random() < 0.1:
+        v[rng.integers(3)] = -0.0  # signed zeros go through the identity fast path too
+    return HandIntent(t_s=0.0, v_lateral_m_s=v, v_axial_m_s=np.zeros(3), tremor_m=rng.normal(size=3) * tremor,
+                      tremor_v_m_s=rng.normal(size=3) * tremor * 30, pedal=True, done=False)
+
+
+# ---------------------------------------------------------------- tests
+def test_fk_bit_identical() -> None:
+    rng = np.random.default_rng(0)
+    lo = np.array([lk.q_min_rad for lk in MTM_DH])
+    hi = np.array([lk.q_max_rad for lk in MTM_DH])
+    offsets = np.array([lk.offset_rad for lk in MTM_DH])
+    qs = [np.zeros(7), -np.zeros(7), -offsets, np.full(7, np.pi / 2), *rng.uniform(lo, hi, size=(2000, 7)),
+          *rng.uniform(-10, 10, size=(500, 7))]
+    for q in qs:
+        assert _same(dh_forward_kinematics(q), ref_fk(q))
+    with pytest.raises(ValueError):
+        dh_forward_kinematics(np.zeros(6))
+
+
+def test_norm_gt_is_numpy_decision() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(5000):
+        v = rng.normal(size=3) * 10.0 ** rng.uniform(-6, 3)
+        n = float(np.linalg.norm(v))
+        for limit in (n, np.nextafter(n, 0.0), np.nextafter(n, 1.0), n * (1 + 1e-15), n * 0.5, n * 2.0, 0.0):
+            assert _norm_gt(v.tolist(), limit) == (n > limit)
+    assert not _norm_gt([math.nan, 0.0, 0.0], 1.0)
+    assert _norm_gt([math.inf, 0.0, 0.0], 1.0)
+    with np.errstate(over="ignore"):
+        cases = [(v, limit, bool(np.linalg.norm(v) > limit))
+                 for v in ([1e-310, 0.0, 0.0], [1e-150, 0.0, 0.0], [0.0, -0.0, 0.0], [1e200, 1e200, 0.0])
+                 for limit in (0.0, 1e-300, 1.0, math.inf)]
+        for v, limit, expected in cases:
+            assert _norm_gt(v, limit) == expected
+
+
+@pytest.mark.parametrize("R", [np.eye(3), ROT_Z90], ids=["identity", "rotz90"])
+def test_mtm_hand_bit_identical(R: np.ndarray) -> None:
+    cfg = OperatorConfig()
+    rng = np.random.default_rng(2)
+    fast, ref = MTMHand(cfg, 0.015, R), RefMTMHand(cfg, 0.015, R)
+    p = rng.normal(size=3) * 0.1
+    fast.reset(p)
+    ref.reset(p)
+    clutches = clipped = 0
+    for i in range(3000):
+        intent = _intent(rng, 2e-3 if i % 500 < 400 else 2e-4, 5e-5)
+        # the MTM lags the hand, now and then by more than the force limit allows
+        p = ref.x_hand_m + rng.normal(size=3) * (2e-3 if i % 7 else 2e-2)
+        v = rng.normal(size=3) * 0.02
+        f_ref, c_ref, x_ref = ref.step(intent, p, v, 0.005)
+        act = fast.step(intent, p, v, 0.005)
+        assert _same(act.force_n, f_ref) and act.clutch == c_ref and _same(act.hand_p_m, x_ref)
+        assert _same(fast.x_hand_m, ref.x_hand_m) and fast.clutch == ref.clutch
+        clutches += c_ref
+        clipped += np.isclose(np.linalg.norm(f_ref), cfg.max_hand_force_n)
+    assert clutches > 10 and clipped > 10  # both rare branches were exercised
+
+
+def test_handle_force_bit_identical() -> None:
+    cfg = OperatorConfig()
+    rng = np.random.default_rng(3)
+    hand = HandleImpedance(cfg, 500e-6)
+    lead = np.zeros(3)
+    clipped = 0
+    for i in range(3000):
+        intent = _intent(rng, 2e-4 if i % 300 < 250 else 5e-3, 5e-5)
+        v_handle = rng.normal(size=3) * 2e-4
+        f_ref, lead = ref_handle_force(hand, lead, intent, v_handle, 0.005)
+        f = hand.force_n(intent, np.zeros(3), v_handle, 0.005)
+        assert _same(f, f_ref) and _same(hand.lead_m, lead)
+        clipped += np.isclose(np.linalg.norm(lead), cfg.max_hand_force_n / hand.k)
+    assert clipped > 10

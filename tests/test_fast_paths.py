@@ -11,6 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from pcle_cli.control.haptics import compliance_wrench, haptic_torque
+from pcle_cli.control.spatial import rodrigues, rot_from_rodrigues
+from pcle_cli.control.teleop import TeleopMapping, _rotvec
 from pcle_cli.operator.hand import HandleImpedance, MTMHand, _norm_gt
 from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import OperatorConfig
@@ -161,3 +164,52 @@ def test_handle_force_bit_identical() -> None:
         assert _same(f, f_ref) and _same(hand.lead_m, lead)
         clipped += np.isclose(np.linalg.norm(lead), cfg.max_hand_force_n / hand.k)
     assert clipped > 10
+
+
+# ---------------------------------------------------------------- teleop and haptics
+def ref_tracking_error(beta: float, R: np.ndarray, p_m0: np.ndarray, p_s0: np.ndarray, p_mtm: np.ndarray,
+                       R_mtm: np.ndarray, p_sher: np.ndarray, R_sher: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    R_inv = R.T.copy()
+    eps = beta * (R_inv @ (p_mtm - p_m0)) - (p_sher - p_s0)
+    theta = rodrigues(R_sher.T @ R_inv @ R_mtm)
+    return eps, R_sher @ theta
+
+
+def test_rotvec_bit_identical() -> None:
+    rng = np.random.default_rng(4)
+    mats = [np.eye(3), rot_from_rodrigues([np.pi, 0.0, 0.0]), 1.001 * np.eye(3)]
+    for scale in (1e-14, 1e-9, 1e-4, 0.1, 1.0, 3.0, np.pi - 1e-3):
+        for w in rng.normal(size=(300, 3)):
+            mats.append(rot_from_rodrigues(w / np.linalg.norm(w) * scale))
+    # not quite rotations (both branches), and near pi (the scipy fallback)
+    mats += [rot_from_rodrigues(rng.normal(size=3)) + rng.normal(size=(3, 3)) * 1e-3 for _ in range(300)]
+    mats += [rot_from_rodrigues(w / np.linalg.norm(w) * 3.1) for w in rng.normal(size=(100, 3))]
+    for M in mats:
+        assert _same(_rotvec(M), rodrigues(M))
+
+
+@pytest.mark.parametrize("R", [np.eye(3), ROT_Z90], ids=["identity", "rotz90"])
+def test_tracking_error_and_haptics_bit_identical(R: np.ndarray) -> None:
+    rng = np.random.default_rng(5)
+    m = TeleopMapping(0.015, R)
+    p_m0, p_s0 = rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.01
+    m.anchor(p_m0, p_s0)
+    for _ in range(2000):
+        p_mtm, p_sher = p_m0 + rng.normal(size=3) * 0.01, p_s0 + rng.normal(size=3) * 1e-4
+        if rng.random() < 0.1:
+            p_mtm[rng.integers(3)] = p_m0[0]  # exact zeros in the differences
+        R_sher = rot_from_rodrigues(rng.normal(size=3) * 0.3)
+        R_mtm = R @ R_sher @ rot_from_rodrigues(rng.normal(size=3) * 10.0 ** rng.uniform(-9, -1))
+        eps, theta = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher)
+        eps_ref, theta_ref = ref_tracking_error(0.015, R, p_m0, p_s0, p_mtm, R_mtm, p_sher, R_sher)
+        assert _same(eps, eps_ref) and _same(theta, theta_ref)
+        e_m, th_m = m.error_in_mtm(eps, theta)
+        assert _same(e_m, R @ eps / 0.015) and _same(th_m, R @ theta)
+        assert _same(m.error_in_mtm(eps, theta, unscale=False)[0], R @ eps)
+        v = rng.normal(size=3) * 0.01
+        W = compliance_wrench(e_m, th_m, v, 50.0, 5.0, 0.2)
+        assert _same(W, -np.concatenate([50.0 * e_m + 5.0 * v, 0.2 * th_m]))
+        J, tau = rng.normal(size=(6, 7)), rng.normal(size=7)
+        assert _same(haptic_torque(J, W, tau), J.T @ W + tau)
+    _, theta_tool = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher, frame="tool")
+    assert _same(theta_tool, rodrigues(R_sher.T @ R.T.copy() @ R_mtm))

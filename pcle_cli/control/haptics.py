@@ -25,6 +25,11 @@ from numpy.typing import ArrayLike, NDArray
 Array = NDArray[np.float64]
 
 
+def _floats3(v: ArrayLike) -> list[float]:
+    """A 3-vector as a list of Python floats."""
+    return np.asarray(v, dtype=float).reshape(3).tolist()
+
+
 def compliance_wrench(
     eps: ArrayLike,
     theta: ArrayLike,
@@ -42,10 +47,11 @@ def compliance_wrench(
     v_mtm : (3,) linear velocity of the MTM handle in its base frame, m/s.
     k_p : elasticity, N/m (paper: 50). b : damping, N s/m (paper: 5). k_r : N m/rad.
     """
-    e = np.asarray(eps, dtype=float).reshape(3)
-    th = np.asarray(theta, dtype=float).reshape(3)
-    v = np.asarray(v_mtm, dtype=float).reshape(3)
-    return -np.concatenate([float(k_p) * e + float(b) * v, float(k_r) * th])
+    kp, bv, kr = float(k_p), float(b), float(k_r)
+    e, v = _floats3(eps), _floats3(v_mtm)
+    # element by element on Python floats as -[k_p e + b v; k_r theta] (bit-identical to it)
+    return np.array([-(kp * e[0] + bv * v[0]), -(kp * e[1] + bv * v[1]), -(kp * e[2] + bv * v[2]),
+                     *[-(kr * t) for t in _floats3(theta)]])
 
 
 def haptic_torque(J_mtm: ArrayLike, W: ArrayLike, tau_gc: ArrayLike) -> Array:
@@ -58,4 +64,4 @@ def haptic_torque(J_mtm: ArrayLike, W: ArrayLike, tau_gc: ArrayLike) -> Array:
     if J.ndim != 2 or J.shape[0] != 6:
         raise ValueError(f"J_mtm must be (6, n), got {J.shape}")
     tau = np.asarray(tau_gc, dtype=float).reshape(J.shape[1])
-    return J.T @ np.asarray(W, dtype=float).reshape(6) + tau
+    return J.T.dot(np.asarray(W, dtype=float).reshape(6)) + tau  # .dot: the same BLAS product as @, sooner

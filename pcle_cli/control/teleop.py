@@ -22,6 +22,7 @@ so motion resumes relative to where the two arms are at release.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -31,10 +32,40 @@ from scipy.spatial.transform import Rotation
 from pcle_cli.control.spatial import is_rotation, rodrigues
 
 Array = NDArray[np.float64]
+_I3 = np.eye(3)
 
 
 def _vec3(v: ArrayLike) -> Array:
     return np.asarray(v, dtype=float).reshape(3).copy()
+
+
+def _floats3(v: ArrayLike) -> list[float]:
+    """A 3-vector as a list of Python floats."""
+    return np.asarray(v, dtype=float).reshape(3).tolist()
+
+
+def _rotate3(R: Array, identity: bool, v: list[float]) -> list[float]:
+    """``R @ v`` as floats; for the identity ``v + 0.0``, which is what BLAS returns for finite ``v``."""
+    if identity and math.isfinite(v[0] + v[1] + v[2]):
+        return [v[0] + 0.0, v[1] + 0.0, v[2] + 0.0]
+    return (R @ np.array(v, dtype=float)).tolist()
+
+
+def _rotvec(R: Array) -> Array:
+    """:func:`~pcle_cli.control.spatial.rodrigues` of a (3, 3) float array, bit-identical to it.
+
+    Its closed form on Python floats (the norm through the same BLAS dot as
+    ``np.linalg.norm``, the angle through NumPy's ``arctan2``); other cases go to it.
+    """
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = 0.5 * (r00 + r11 + r22 - 1.0)
+    if -0.99 < c <= 1.0 + 1e-12:
+        w = np.array([0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)])
+        s = math.sqrt(w.dot(w))
+        if s < 1e-12:
+            return w
+        return w * (float(np.arctan2(s, min(c, 1.0))) / s)
+    return rodrigues(R)
 
 
 class TeleopMapping:
@@ -53,8 +84,7 @@ class TeleopMapping:
         if not is_rotation(R):
             raise ValueError("R_mtm_sher must be a 3x3 proper rotation matrix")
         self.beta = float(beta)
-        self.R_mtm_sher = R.copy()
-        self._R_inv = R.T.copy()
+        self.R_mtm_sher = R
         self._p_mtm0: Array | None = None
         self._p_sher0: Array | None = None
         self._p_hold: Array | None = None
@@ -68,6 +98,18 @@ class TeleopMapping:
         return cls(float(getattr(cfg, "beta")), R)
 
     # ------------------------------------------------------------------ state
+    @property
+    def R_mtm_sher(self) -> Array:
+        """The (3, 3) orientation of the SHER base in the MTM base (read-only)."""
+        return self._R
+
+    @R_mtm_sher.setter
+    def R_mtm_sher(self, R: ArrayLike) -> None:
+        self._R = np.array(R, dtype=float).reshape(3, 3)
+        self._R_inv = self._R.T.copy()
+        self._R.flags.writeable = self._R_inv.flags.writeable = False
+        self._R_identity = bool(np.array_equal(self._R, _I3))
+
     @property
     def anchored(self) -> bool:
         """Whether the anchors ``p_MTM,0`` and ``p_SHER,0`` have been set."""
@@ -141,12 +183,16 @@ class TeleopMapping:
                 return np.zeros(3), np.zeros(3)
             return self._p_hold - _vec3(p_sher), np.zeros(3)
         assert self._p_mtm0 is not None and self._p_sher0 is not None
-        eps = self.beta * (self._R_inv @ (_vec3(p_mtm) - self._p_mtm0)) - (_vec3(p_sher) - self._p_sher0)
+        # element by element on Python floats as the vector formula (bit-identical to it)
+        dp_mtm = [a - b for a, b in zip(_floats3(p_mtm), self._p_mtm0.tolist())]
+        beta = self.beta
+        eps = np.array([beta * d - (a - b) for d, a, b in
+                        zip(_rotate3(self._R_inv, self._R_identity, dp_mtm), _floats3(p_sher), self._p_sher0.tolist())])
         Rs = np.asarray(R_sher, dtype=float).reshape(3, 3)
-        R_err_tool = Rs.T @ self._R_inv @ np.asarray(R_mtm, dtype=float).reshape(3, 3)
-        theta = rodrigues(R_err_tool)
+        R_err_tool = Rs.T.dot(self._R_inv).dot(np.asarray(R_mtm, dtype=float).reshape(3, 3))
+        theta = _rotvec(R_err_tool)
         if frame == "base":
-            theta = Rs @ theta
+            theta = Rs.dot(theta)
         elif frame != "tool":
             raise ValueError(f"frame must be 'base' or 'tool', got {frame!r}")
         return eps, theta
@@ -157,10 +203,12 @@ class TeleopMapping:
         ``eps_mtm = R eps / beta`` (``unscale``: the error the hand would have to move to
         cancel it) and ``theta_mtm = R theta`` (orientation is not scaled).
         """
-        e = self.R_mtm_sher @ _vec3(eps)
+        R, ident = self._R, self._R_identity
+        e = _rotate3(R, ident, _floats3(eps))
         if unscale:
-            e = e / self.beta
-        return e, self.R_mtm_sher @ _vec3(theta)
+            beta = self.beta
+            e = [a / beta for a in e]
+        return np.array(e), np.array(_rotate3(R, ident, _floats3(theta)))
 
 
 def desired_velocity(

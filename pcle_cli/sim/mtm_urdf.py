@@ -21,7 +21,6 @@ the child link frame is the DH frame ``i-1`` rotated by ``q_i + offset_i``.
 
 from __future__ import annotations
 
-import functools
 import warnings
 from dataclasses import dataclass
 
@@ -150,18 +149,22 @@ def mtm_urdf(links: tuple[DHLink, ...] = MTM_DH, joint_damping_nms_per_rad: floa
     return "\n".join(out) + "\n"
 
 
-@functools.lru_cache(maxsize=8)
 def _dh_chain(links: tuple[DHLink, ...]) -> tuple[np.ndarray, tuple[np.ndarray | None, ...]]:
     """The joint offsets (n,) and the constant parts ``Tz(d) Tx(a) Rx(alpha)`` of ``links``.
 
     A constant part that equals the identity is ``None``: multiplying by it is skipped.
+    Cached per table object (hashing the table on every call would cost more than the cache saves).
     """
-    offsets = np.array([link.offset_rad for link in links], dtype=float)
-    consts = tuple(None if np.array_equal(C, _I4) else C for C in map(_const_part, links))
-    return offsets, consts
+    cached = _DH_CHAINS.get(id(links))
+    if cached is None or cached[0] is not links:
+        offsets = np.array([link.offset_rad for link in links], dtype=float)
+        consts = tuple(None if np.array_equal(C, _I4) else C for C in map(_const_part, links))
+        cached = _DH_CHAINS[id(links)] = (links, offsets, consts)
+    return cached[1], cached[2]
 
 
 _I4 = np.eye(4)
+_DH_CHAINS: dict[int, tuple[tuple[DHLink, ...], np.ndarray, tuple[np.ndarray | None, ...]]] = {}
 
 
 def dh_forward_kinematics(q: np.ndarray, links: tuple[DHLink, ...] = MTM_DH) -> np.ndarray:

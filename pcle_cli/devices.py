@@ -90,8 +90,8 @@ class HandleDevice:
         p, r = world.robot.handle_pose()
         v = world.robot.tip_velocity()[0]
         f_base = self.hand.force_n(intent, p, v, dt_s)
-        true_wrench = np.concatenate([r.T @ f_base, np.zeros(3)])
-        self.reading = self.sensor.measure(true_wrench)
+        fx, fy, fz = r.T.dot(f_base).tolist()  # .dot: the same BLAS product as @, sooner
+        self.reading = self.sensor.measure([fx, fy, fz, 0.0, 0.0, 0.0])
 
     def sensor_wrench(self) -> np.ndarray:
         """Latest sensor reading [N, N m], end-effector frame."""

@@ -16,7 +16,8 @@ from pcle_cli.control.spatial import rodrigues, rot_from_rodrigues
 from pcle_cli.control.teleop import TeleopMapping, _rotvec
 from pcle_cli.operator.hand import HandleImpedance, MTMHand, _norm_gt
 from pcle_cli.operator.model import HandIntent
-from pcle_cli.profile import OperatorConfig
+from pcle_cli.profile import CooperativeConfig, OperatorConfig
+from pcle_cli.sim.force_sensor import ForceSensor
 from pcle_cli.sim.mtm_urdf import MTM_DH, _const_part, _rz, dh_forward_kinematics
 
 ROT_Z90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -213,3 +214,24 @@ def test_tracking_error_and_haptics_bit_identical(R: np.ndarray) -> None:
         assert _same(haptic_torque(J, W, tau), J.T @ W + tau)
     _, theta_tool = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher, frame="tool")
     assert _same(theta_tool, rodrigues(R_sher.T @ R.T.copy() @ R_mtm))
+
+
+# ---------------------------------------------------------------- force sensor
+def test_force_sensor_bit_identical() -> None:
+    cfg = CooperativeConfig(force_bias_n=0.01, torque_bias_nm=1e-4)
+    a, b = ForceSensor(cfg, np.random.default_rng(6)), ForceSensor(cfg, np.random.default_rng(6))
+    b.resolution = [cfg.force_resolution_n, 0.0, cfg.force_resolution_n, cfg.torque_resolution_nm, 0.0, -1.0]
+    rng = np.random.default_rng(7)
+    for sensor in (a, b):
+        for _ in range(3000):
+            w = rng.normal(size=6) * 10.0 ** rng.uniform(-5, 0)
+            w[rng.integers(6)] = 0.0
+            state = sensor._rng.bit_generator.state
+            reading = sensor.measure(w.tolist())
+            sensor._rng.bit_generator.state = state  # the same noise for the reference
+            raw = w + sensor.bias + sensor._rng.normal(0.0, 1.0, size=6) * sensor.noise_std
+            res = sensor.resolution
+            ref = np.where(res > 0, np.round(raw / np.where(res > 0, res, 1.0)) * res, raw)
+            assert _same(reading, ref)
+    with pytest.raises(ValueError):
+        a.measure([0.0, np.inf, 0.0, 0.0, 0.0, 0.0])

@@ -25,8 +25,13 @@ from numpy.typing import ArrayLike, NDArray
 Array = NDArray[np.float64]
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _floats3(v: ArrayLike) -> list[float]:
     """A 3-vector as a list of Python floats."""
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
+        return v.tolist()
     return np.asarray(v, dtype=float).reshape(3).tolist()
 
 

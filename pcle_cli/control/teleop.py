@@ -39,8 +39,13 @@ def _vec3(v: ArrayLike) -> Array:
     return np.asarray(v, dtype=float).reshape(3).copy()
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _floats3(v: ArrayLike) -> list[float]:
     """A 3-vector as a list of Python floats."""
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
+        return v.tolist()
     return np.asarray(v, dtype=float).reshape(3).tolist()
 
 

@@ -37,8 +37,13 @@ def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v * (limit / n) if n > limit else v
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _floats3(v: ArrayLike) -> list[float]:
     """A 3-vector as a list of Python floats."""
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
+        return v.tolist()
     return np.asarray(v, dtype=float).reshape(3).tolist()
 
 

@@ -9,12 +9,16 @@ All randomness comes from the ``numpy.random.Generator`` passed in.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import CooperativeConfig
 
 Array = NDArray[np.float64]
+#: Below this magnitude a handful of values and their sum are surely finite.
+_HUGE = 1e300
 
 
 class ForceSensor:
@@ -33,12 +37,35 @@ class ForceSensor:
         bias_std = np.array([cfg.force_bias_n] * 3 + [cfg.torque_bias_nm] * 3, dtype=float)
         self.bias = rng.normal(0.0, 1.0, size=6) * bias_std
 
+    @property
+    def resolution(self) -> Array:
+        """Quantisation step per axis (6,) ``[N, N, N, N m, N m, N m]``; 0 means none."""
+        return self._resolution
+
+    @resolution.setter
+    def resolution(self, value: ArrayLike) -> None:
+        self._resolution = np.array(value, dtype=float).reshape(6)
+        self._resolution.flags.writeable = False
+        self._res_list = self._resolution.tolist()
+
     def measure(self, true_wrench_ee: ArrayLike) -> Array:
-        """One reading of the wrench ``true_wrench_ee`` (6,), end-effector frame."""
-        w = np.asarray(true_wrench_ee, dtype=float).reshape(6)
-        if not np.isfinite(w.sum()):
+        """One reading of the wrench ``true_wrench_ee`` (6,), end-effector frame.
+
+        Computed on Python floats, element by element as
+        ``where(res > 0, rint((w + bias + noise std) / res) res, w + bias + noise std)``
+        (bit-identical to it, signed zeros included).
+        """
+        w = np.asarray(true_wrench_ee, dtype=float).reshape(6).tolist()
+        # finite values below 1e300 have a finite sum in any order; others ask NumPy
+        if not (math.isfinite(sum(w)) and -_HUGE < min(w) and max(w) < _HUGE) and not np.isfinite(np.sum(w)):
             raise ValueError("ForceSensor.measure: the true wrench must be finite")
-        reading = w + self.bias + self._rng.normal(0.0, 1.0, size=6) * self.noise_std
-        res = self.resolution
-        quantised = np.where(res > 0, np.round(reading / np.where(res > 0, res, 1.0)) * res, reading)
-        return quantised
+        noise = self._rng.normal(0.0, 1.0, size=6).tolist()
+        out = []
+        for wi, bi, ni, si, res in zip(w, self.bias.tolist(), noise, self.noise_std.tolist(), self._res_list):
+            x = wi + bi + ni * si
+            if res > 0:
+                y = x / res
+                # rint keeps the sign of its argument (-0.0 for small negatives); round() gives an int
+                x = (math.copysign(round(y), y) if math.isfinite(y) else float(np.round(y))) * res
+            out.append(x)
+        return np.array(out)

@@ -152,3 +152,38 @@ def test_pre_step_holds_commands_between_control_ticks(client: int, mtm: Virtual
         moved.append(mtm.tip_pose()[0][0] - p0[0])
     assert moved[0] > 1e-3
     assert abs(moved[1] - moved[0]) < 0.1 * moved[0]
+
+
+def test_one_read_getters_agree(client: int, mtm: VirtualMTM) -> None:
+    mtm.reset(Q_TEST)
+    for _ in range(5):
+        mtm.apply_torque(mtm.gravity_torque() + 0.3)
+        p.stepSimulation(physicsClientId=client)
+    pos, R, v, J, tau = mtm.haptic_state()
+    for a, b in ((pos, mtm.tip_pose()[0]), (R, mtm.tip_pose()[1]), (v, mtm.tip_velocity()), (J, mtm.jacobian()),
+                 (J, mtm.jacobian(mtm.q())), (tau, mtm.gravity_torque())):
+        assert a.tobytes() == b.tobytes()
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(mtm.tip_state(), (pos, R, v)))
+    assert np.array_equal(J @ mtm.qd(), v)
+    assert np.array_equal(dh_forward_kinematics(mtm.q())[:3, 3], pos)
+    with pytest.raises(ValueError):
+        pos[0] = 1.0  # the shared cached arrays are read-only; the getters return copies
+    copy = mtm.tip_pose()[0]
+    copy[0] = 1.0
+    assert mtm.tip_pose()[0][0] == pos[0]
+
+
+def test_torque_and_force_commands(mtm: VirtualMTM) -> None:
+    effort = np.array([lk.effort_nm for lk in MTM_DH])
+    rng = np.random.default_rng(3)
+    for tau in [rng.normal(size=7) * 20, np.full(7, -0.0), np.array([1e301, 0, 0, 0, 0, 0, 0.0]),
+                np.array([1e308, 1e308, 0, 0, 0, 0, 0.0]), np.array([np.nan, 0, 0, 0, 0, 0, 0.0]),
+                np.array([0, 0, 0, 0, 0, 0, -np.inf])]:
+        with np.errstate(over="ignore"):  # 2e308 overflows: that counts as non-finite, as before
+            mtm.apply_torque(tau)
+            t = tau if np.isfinite(tau.sum()) else np.zeros(7)
+        assert np.array(mtm._tau_list).tobytes() == np.clip(t, -effort, effort).tobytes()
+    mtm.apply_hand_force([0.0, np.inf, 0.0])
+    assert mtm._f_list == [0.0, 0.0, 0.0] and not mtm._f_nonzero
+    mtm.apply_hand_force(np.array([[0.0, -0.5, 0.0]]))
+    assert mtm._f_list == [0.0, -0.5, 0.0] and mtm._f_nonzero

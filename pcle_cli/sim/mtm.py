@@ -16,7 +16,10 @@ a doubled force).
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
+import struct
 import tempfile
 
 import numpy as np
@@ -72,6 +75,7 @@ class VirtualMTM:
                 physicsClientId=self.client,
             )
         self.n = p.getNumJoints(self.body, physicsClientId=self.client)
+        self._pack = struct.Struct(f"={self.n}d").pack  # cache keys: the exact bytes of n doubles
         self.joints = list(range(self.n))
         self.tip_link = self.n - 1
         self.q_lower = np.array([lk.q_min_rad for lk in MTM_DH])
@@ -112,10 +116,10 @@ class VirtualMTM:
         states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
         return np.array([s[1] for s in states])
 
-    def _state(self) -> tuple[Array, Array]:
-        """Joint positions and velocities (n,) from one PyBullet read."""
+    def _read(self) -> tuple[list[float], list[float]]:
+        """Joint positions and velocities (n,) as floats, from one PyBullet read."""
         states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+        return [s[0] for s in states], [s[1] for s in states]
 
     def tip_pose(self) -> tuple[Array, Array]:
         """Handle pose ``(p (3,) m, R (3, 3))`` in the MTM base frame.
@@ -124,14 +128,15 @@ class VirtualMTM:
         same kinematics as the loaded URDF; PyBullet's ``getLinkState`` rounds link frames
         to single precision, about 0.1 um here).
         """
-        pos, R = self._pose_at(self.q())
+        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        q = [s[0] for s in states]
+        pos, R = self._pose_at(q, self._pack(*q))
         return pos.copy(), R.copy()
 
-    def _pose_at(self, qv: Array) -> tuple[Array, Array]:
-        """The handle pose at ``qv`` (n,), cached by the exact joint values; read-only arrays."""
-        key = qv.tobytes()
+    def _pose_at(self, q: list[float], key: bytes) -> tuple[Array, Array]:
+        """The handle pose at ``q`` (n,), cached by the exact joint values (``key``); read-only arrays."""
         if key != self._fk_key:
-            M = dh_forward_kinematics(qv)
+            M = dh_forward_kinematics(np.array(q))
             pos, R = M[:3, 3].copy(), M[:3, :3].copy()
             pos.flags.writeable = R.flags.writeable = False
             self._fk_key, self._fk = key, (pos, R)
@@ -145,16 +150,23 @@ class VirtualMTM:
 
     def tip_velocity(self) -> Array:
         """Handle twist ``[v (m/s); w (rad/s)]`` (6,) in the MTM base frame (``J qd``)."""
-        return self._velocity_at(*self._state()).copy()
+        q, qd = self._read()
+        return self._velocity_at(q, qd, self._pack(*q), self._pack(*qd)).copy()
 
-    def _velocity_at(self, qv: Array, qdv: Array) -> Array:
-        """The handle twist at ``(qv, qdv)``, cached by the exact joint state; read-only array."""
-        key = qv.tobytes() + qdv.tobytes()
-        if key != self._vel_key:
-            vel = self._jacobian_at(qv).dot(qdv)  # the same BLAS product as ``J @ qd``
+    def _velocity_at(self, q: list[float], qd: list[float], key: bytes, key_d: bytes) -> Array:
+        """The handle twist at ``(q, qd)``, cached by the exact joint state; read-only array."""
+        if key + key_d != self._vel_key:
+            vel = self._jacobian_at(q, key).dot(np.array(qd))  # the same BLAS product as ``J @ qd``
             vel.flags.writeable = False
-            self._vel_key, self._vel = key, vel
+            self._vel_key, self._vel = key + key_d, vel
         return self._vel
+
+    def tip_state(self) -> tuple[Array, Array, Array]:
+        """``(p (3,), R (3, 3), twist (6,))``: :meth:`tip_pose` and :meth:`tip_velocity` from one PyBullet read."""
+        q, qd = self._read()
+        key = self._pack(*q)
+        pos, R = self._pose_at(q, key)
+        return pos.copy(), R.copy(), self._velocity_at(q, qd, key, self._pack(*qd)).copy()
 
     def haptic_state(self) -> tuple[Array, Array, Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,), J (6, n), tau_gc (n,))`` at the current state, one PyBullet read.
@@ -163,38 +175,39 @@ class VirtualMTM:
         :meth:`gravity_torque`, for the haptic controller's tick; the arrays are the
         read-only cached ones (copy them to modify).
         """
-        qv, qdv = self._state()
-        pos, R = self._pose_at(qv)
-        return pos, R, self._velocity_at(qv, qdv), self._jacobian_at(qv), self._gravity_at(qv)
+        q, qd = self._read()
+        key = self._pack(*q)
+        pos, R = self._pose_at(q, key)
+        return pos, R, self._velocity_at(q, qd, key, self._pack(*qd)), self._jacobian_at(q, key), \
+            self._gravity_at(q, key)
 
     def jacobian(self, q: ArrayLike | None = None) -> Array:
         """Geometric Jacobian (6, n) of the handle in the MTM base (rows ``[v; w]``).
 
         At ``q`` if given (the arm's state is not changed), else at the current state.
         """
-        qv = self.q() if q is None else np.asarray(q, dtype=float).reshape(self.n)
-        return self._jacobian_at(qv).copy()
+        ql = self._read()[0] if q is None else np.asarray(q, dtype=float).reshape(self.n).tolist()
+        return self._jacobian_at(ql, self._pack(*ql)).copy()
 
-    def _jacobian_at(self, qv: Array) -> Array:
-        """The Jacobian at ``qv`` (n,), cached by the exact joint values; read-only array."""
-        key = qv.tobytes()
+    def _jacobian_at(self, q: list[float], key: bytes) -> Array:
+        """The Jacobian at ``q`` (n,), cached by the exact joint values (``key``); read-only array."""
         if key != self._jac_key:
-            lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], qv.tolist(), self._zeros,
+            lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], q, self._zeros,
                                            self._zeros, physicsClientId=self.client)
-            jac = np.array((*lin, *ang), dtype=float)
+            jac = np.fromiter(itertools.chain(*lin, *ang), dtype=float, count=6 * self.n).reshape(6, self.n)
             jac.flags.writeable = False
             self._jac_key, self._jac = key, jac
         return self._jac
 
     def gravity_torque(self) -> Array:
         """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration."""
-        return self._gravity_at(self.q()).copy()
+        q = self._read()[0]
+        return self._gravity_at(q, self._pack(*q)).copy()
 
-    def _gravity_at(self, qv: Array) -> Array:
-        """The gravity torques at ``qv`` (n,), cached by the exact joint values; read-only array."""
-        key = qv.tobytes()
+    def _gravity_at(self, q: list[float], key: bytes) -> Array:
+        """The gravity torques at ``q`` (n,), cached by the exact joint values (``key``); read-only array."""
         if key != self._grav_key:
-            tau = np.array(p.calculateInverseDynamics(self.body, qv.tolist(), self._zeros, self._zeros,
+            tau = np.array(p.calculateInverseDynamics(self.body, q, self._zeros, self._zeros,
                                                       physicsClientId=self.client), dtype=float)
             tau.flags.writeable = False
             self._grav_key, self._grav = key, tau
@@ -207,7 +220,7 @@ class VirtualMTM:
         Call it at most once per physics step: PyBullet adds up torques given before one step.
         """
         t = np.asarray(tau, dtype=float).reshape(self.n).tolist()
-        if all(abs(x) < _HUGE for x in t):  # finite, and so is their sum: clip in Python floats
+        if math.isfinite(sum(t)) and -_HUGE < min(t) and max(t) < _HUGE:  # finite and so is any sum: clip here
             self._tau_list = [-e if x < -e else (e if x > e else x) for x, e in zip(t, self._effort_list)]
         else:
             tv = np.asarray(t, dtype=float)
@@ -223,7 +236,7 @@ class VirtualMTM:
         before one step add up.
         """
         f = np.asarray(f_base, dtype=float).reshape(3).tolist()
-        if not all(abs(x) < _HUGE for x in f) and not np.isfinite(np.sum(f)):
+        if not (math.isfinite(sum(f)) and -_HUGE < min(f) and max(f) < _HUGE) and not np.isfinite(np.sum(f)):
             f = [0.0, 0.0, 0.0]
         self._f_list = f
         self._f_nonzero = f != [0.0, 0.0, 0.0]

@@ -163,7 +163,19 @@ def _dh_chain(links: tuple[DHLink, ...]) -> tuple[np.ndarray, tuple[np.ndarray |
     return cached[1], cached[2]
 
 
+def _rz_template(n: int) -> np.ndarray:
+    """``n`` stacked 4x4 ``Rz`` with the rotation block still zero (read-only; copy it)."""
+    out = _RZ_TEMPLATES.get(n)
+    if out is None:
+        out = np.zeros((n, 4, 4))
+        out[:, 2, 2] = out[:, 3, 3] = 1.0
+        out.flags.writeable = False
+        _RZ_TEMPLATES[n] = out
+    return out
+
+
 _I4 = np.eye(4)
+_RZ_TEMPLATES: dict[int, np.ndarray] = {}
 _DH_CHAINS: dict[int, tuple[tuple[DHLink, ...], np.ndarray, tuple[np.ndarray | None, ...]]] = {}
 
 
@@ -184,13 +196,11 @@ def dh_forward_kinematics(q: np.ndarray, links: tuple[DHLink, ...] = MTM_DH) -> 
         raise ValueError(f"dh_forward_kinematics: expected {offsets.size} joint values, got {qv.size}")
     theta = qv + offsets
     c, s = np.cos(theta), np.sin(theta)
-    rz = np.zeros((qv.size, 4, 4))
+    rz = _rz_template(qv.size).copy()
     rz[:, 0, 0] = c
     rz[:, 0, 1] = -s
     rz[:, 1, 0] = s
     rz[:, 1, 1] = c
-    rz[:, 2, 2] = 1.0
-    rz[:, 3, 3] = 1.0
     M: np.ndarray | None = None
     for Rz, C in zip(rz, consts):
         M = Rz + 0.0 if M is None else M.dot(Rz)

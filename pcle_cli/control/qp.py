@@ -15,18 +15,25 @@ status string, in the spirit of qpsolvers' own ``Solution`` and exception hierar
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from qpsolvers import solve_qp
+from qpsolvers import Problem, solve_problem
 from qpsolvers.exceptions import QPError
 
 Array = NDArray[np.float64]
 
 #: Tolerance (in joint units) on the box when the returned velocity is checked.
 _BOX_TOL = 1e-9
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one finite float: ``min(max(v, lo), hi)`` with numpy's tie rule (signed zeros alike)."""
+    r = v if v > lo else lo
+    return r if r < hi else hi
 
 
 @dataclass(frozen=True)
@@ -77,12 +84,34 @@ class VelocityQP:
         self.dt_s = float(dt_s)
         self.damping = float(damping)
         self._eye = np.eye(n)
+        self._damp_eye = self.damping * self._eye
+        self._q_lower_l = self.q_lower.tolist()
+        self._q_upper_l = self.q_upper.tolist()
+        self._qd_lower_l = self.qd_lower.tolist()
+        self._qd_upper_l = self.qd_upper.tolist()
+        # The problem's buffers, refilled in place by solve(); DAQP wants C-contiguous float64.
+        self._Jw: Array | None = None
+        self._P = np.empty((n, n))
+        self._c = np.empty(n)
+        self._lb = np.empty(n)
+        self._ub = np.empty(n)
+        self._problem = Problem(self._P, self._c, lb=self._lb, ub=self._ub)
 
     def bounds(self, q: ArrayLike) -> tuple[Array, Array]:
         """The merged velocity box ``(lb, ub)`` at the joint position ``q``."""
         qv = np.asarray(q, dtype=float).ravel()
         lb = np.maximum(self.qd_lower, (self.q_lower - qv) / self.dt_s)
         ub = np.minimum(self.qd_upper, (self.q_upper - qv) / self.dt_s)
+        return lb, ub
+
+    def _bounds_lists(self, q: list[float]) -> tuple[list[float], list[float]]:
+        # bounds() on Python floats: IEEE subtraction and division per element give the same
+        # values as numpy's elementwise ufuncs; np.maximum(a, b) is ``a if a > b else b`` and
+        # np.minimum(a, b) ``a if a < b else b`` (ties, e.g. signed zeros, give b), without six
+        # ufunc dispatches.
+        dt = self.dt_s
+        lb = [a if a > b else b for a, b in zip(self._qd_lower_l, [(lo - v) / dt for lo, v in zip(self._q_lower_l, q)])]
+        ub = [a if a < b else b for a, b in zip(self._qd_upper_l, [(hi - v) / dt for hi, v in zip(self._q_upper_l, q)])]
         return lb, ub
 
     def _fail(self, status: str, t0: float) -> QPSolution:
@@ -103,43 +132,75 @@ class VelocityQP:
         xd_des : (6,) desired twist ``[v; w]``.
         q : (n,) current joint position.
         weights : (6,) optional non-negative task weights (``W = diag(weights)``).
+
+        Notes
+        -----
+        The problem (``P``, ``c``, ``lb``, ``ub``) lives in buffers allocated once and
+        wrapped in one :class:`qpsolvers.Problem`; each call refills them in place and
+        hands the problem to :func:`qpsolvers.solve_problem` (DAQP), whose ``Solution``
+        says whether it was ``found``. The values are those of building the matrices
+        afresh (same operations, same order).
         """
         t0 = time.perf_counter()
+        n = self.n
         try:
             Jm = np.asarray(J, dtype=float)
             x = np.asarray(xd_des, dtype=float).ravel()
             qv = np.asarray(q, dtype=float).ravel()
-            w = np.ones(x.size) if weights is None else np.asarray(weights, dtype=float).ravel()
+            w = None if weights is None else np.asarray(weights, dtype=float).ravel()
         except (TypeError, ValueError) as exc:
             return self._fail(f"bad input: {exc}", t0)
-        if Jm.ndim != 2 or Jm.shape[1] != self.n or x.size != Jm.shape[0] or qv.size != self.n or w.size != x.size:
+        if (Jm.ndim != 2 or Jm.shape[1] != n or x.size != Jm.shape[0] or qv.size != n
+                or (w is not None and w.size != x.size)):
+            w_shape = (x.size,) if w is None else w.shape
             return self._fail(
-                f"bad input: shapes J {Jm.shape}, xd {x.shape}, q {qv.shape}, weights {w.shape} for n={self.n}", t0
+                f"bad input: shapes J {Jm.shape}, xd {x.shape}, q {qv.shape}, weights {w_shape} for n={n}", t0
             )
+        q_l = qv.tolist()
         # One reduction instead of four: any inf/nan makes the sum non-finite.
-        if not np.isfinite(Jm.sum() + x.sum() + qv.sum() + w.sum()):
+        total = float(Jm.sum()) + float(x.sum()) + sum(q_l)
+        if w is not None:
+            total += float(w.sum())
+        if not math.isfinite(total):
             return self._fail("non-finite input", t0)
-        if (w < 0).any():
+        if w is not None and (w < 0).any():
             return self._fail("bad input: negative task weight", t0)
-        lb, ub = self.bounds(qv)
-        if (lb > ub).any():
-            bad = int(np.argmax(lb - ub))
-            return self._fail(f"infeasible: joint {bad} outside its range (q={qv[bad]:.6g})", t0)
-        Jw = Jm * (w * w)[:, None]
-        P = Jm.T @ Jw + self.damping * self._eye
-        c = -(Jw.T @ x)
+        lb, ub = self._bounds_lists(q_l)
+        for j in range(n):
+            if lb[j] > ub[j]:
+                bad = max(range(n), key=lambda i: lb[i] - ub[i])
+                return self._fail(f"infeasible: joint {bad} outside its range (q={q_l[bad]:.6g})", t0)
+        m = x.size
+        if self._Jw is None or self._Jw.shape[0] != m:
+            self._Jw = np.empty((m, n))
+        Jw = self._Jw
+        if w is None:
+            np.copyto(Jw, Jm)  # W = I: J * 1.0 is J (a separate buffer keeps J^T J a plain GEMM)
+        else:
+            np.multiply(Jm, (w * w)[:, None], out=Jw)
+        P, c = self._P, self._c
+        np.matmul(Jm.T, Jw, out=P)
+        P += self._damp_eye
+        np.matmul(Jw.T, x, out=c)
+        np.negative(c, out=c)
+        self._lb[:] = lb
+        self._ub[:] = ub
         try:
-            qd = solve_qp(P, c, lb=lb, ub=ub, solver="daqp")
+            sol = solve_problem(self._problem, "daqp")
         except (QPError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0)
-        if qd is None:
+        if not sol.found or sol.x is None:
             return self._fail("solver found no solution", t0)
-        qd = np.asarray(qd, dtype=float).ravel()
-        if qd.size != self.n or not np.isfinite(qd.sum()):
+        qd = np.asarray(sol.x, dtype=float).ravel()
+        if qd.size != n:
             return self._fail("solver returned a non-finite solution", t0)
-        if (qd < lb - _BOX_TOL).any() or (qd > ub + _BOX_TOL).any():
-            return self._fail("solver returned a velocity outside the box", t0)
-        qd = np.clip(qd, lb, ub)
+        qd_l = qd.tolist()
+        if not math.isfinite(sum(qd_l)):
+            return self._fail("solver returned a non-finite solution", t0)
+        for v, lo, hi in zip(qd_l, lb, ub):
+            if v < lo - _BOX_TOL or v > hi + _BOX_TOL:
+                return self._fail("solver returned a velocity outside the box", t0)
+        qd = np.array([_clip(v, lo, hi) for v, lo, hi in zip(qd_l, lb, ub)])
         return QPSolution(True, qd, "optimal", time.perf_counter() - t0)
 
 

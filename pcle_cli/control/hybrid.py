@@ -9,17 +9,24 @@ The paper's blocks ``R^T Sigma_c R`` and ``R^T Sigma_a R`` are the projections
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
+_I3 = np.eye(3)
+#: ``K_c`` without its translational block: the rotational identity (DESIGN §5.4).
+_KC_TEMPLATE = np.zeros((6, 6))
+_KC_TEMPLATE[3:, 3:] = _I3
+
 
 def unit_normal(n: ArrayLike) -> Array:
     """``n`` normalised to unit length; raises ``ValueError`` for a zero or non-finite vector."""
     v = np.asarray(n, dtype=float).reshape(3)
-    norm = float(np.linalg.norm(v))
-    if not np.isfinite(norm) or norm < 1e-12:
+    norm = math.sqrt(float(v.dot(v)))  # np.linalg.norm of a 1-D vector (same dot, same value)
+    if not math.isfinite(norm) or norm < 1e-12:
         raise ValueError(f"tissue normal must be a finite non-zero 3-vector, got {v.tolist()}")
     return v / norm
 
@@ -31,10 +38,9 @@ def projections(n: ArrayLike) -> tuple[Array, Array]:
     translational block ``K_c + K_a = I``.
     """
     u = unit_normal(n)
-    P_a = np.outer(u, u)
-    K_c = np.zeros((6, 6))
-    K_c[:3, :3] = np.eye(3) - P_a
-    K_c[3:, 3:] = np.eye(3)
+    P_a = np.multiply.outer(u, u)  # np.outer without its ravel/asarray layers
+    K_c = _KC_TEMPLATE.copy()
+    K_c[:3, :3] = _I3 - P_a
     K_a = np.zeros((6, 6))
     K_a[:3, :3] = P_a
     return K_c, K_a
@@ -42,9 +48,9 @@ def projections(n: ArrayLike) -> tuple[Array, Array]:
 
 def hybrid_velocity(K_c: ArrayLike, xd_c: ArrayLike, K_a: ArrayLike, xd_a: ArrayLike) -> Array:
     """``K_c xd_c + K_a xd_a`` (6,), the desired probe twist in the base frame."""
-    return np.asarray(K_c, dtype=float) @ np.asarray(xd_c, dtype=float).reshape(6) + np.asarray(
-        K_a, dtype=float
-    ) @ np.asarray(xd_a, dtype=float).reshape(6)
+    out = np.asarray(K_c, dtype=float) @ np.asarray(xd_c, dtype=float).reshape(6)
+    out += np.asarray(K_a, dtype=float) @ np.asarray(xd_a, dtype=float).reshape(6)
+    return out
 
 
 def axial_twist(n: ArrayLike, v_axial_m_s: float) -> Array:

@@ -94,7 +94,32 @@ def frame_flags(frame: np.ndarray | None, cfg: SafetyConfig) -> tuple[bool, bool
     return blank, saturated
 
 
+#: Below this sum of magnitudes every element is finite and no partial sum, in any order, overflows.
+_SAFE_MAGNITUDE = 1e300
+
+
 def _finite(*arrays: Any) -> bool:
+    # Fast path on Python floats: the sum of magnitudes of float arrays and floats. When it is
+    # below _SAFE_MAGNITUDE, every value is finite and the exact check below cannot overflow
+    # either, so it would say True as well; otherwise (NaN, inf, huge values, other types) the
+    # exact check decides.
+    mag = 0.0
+    for a in arrays:
+        if a is None:
+            continue
+        if isinstance(a, float):
+            mag += abs(a)
+        elif type(a) is np.ndarray and a.dtype.kind == "f":
+            mag += sum(map(abs, a.tolist() if a.ndim == 1 else a.ravel().tolist()))
+        else:
+            break
+    else:
+        if mag < _SAFE_MAGNITUDE:
+            return True
+    return _finite_exact(*arrays)
+
+
+def _finite_exact(*arrays: Any) -> bool:
     # One running sum: any NaN/inf (or an overflowing sum) makes it non-finite. Floats and
     # arrays take the same values as float(np.sum(a)) without np.sum's dispatch.
     total = 0.0
@@ -137,6 +162,12 @@ class SafetyMonitor:
         self.lateral = lateral
         self.on_event = on_event
         self._joint_scale = np.array([1.0, 1.0, 1.0, limits.lever_m, limits.lever_m])
+        # The limits as Python floats for the per-tick arithmetic (same IEEE values as numpy's).
+        self._joint_scale_l: list[float] = self._joint_scale.tolist()
+        self._q_lower_l: list[float] = np.asarray(limits.q_lower, dtype=float).ravel().tolist()
+        self._q_upper_l: list[float] = np.asarray(limits.q_upper, dtype=float).ravel().tolist()
+        self._qd_max_l: list[float] = np.asarray(limits.qd_max, dtype=float).ravel().tolist()
+        self._n_joints = len(self._q_lower_l)
         self.stale_s = cfg.frame_stale_periods * self.frame_dt_s
         self.max_advance_m_s = cfg.max_axial_step_um * 1e-6 / self.dt_s
         self.state = "DISABLED"
@@ -215,10 +246,11 @@ class SafetyMonitor:
             return obs
         q_cmd = self._q_cmd if q_commanded is None else np.asarray(q_commanded, dtype=float)
         if q_cmd is not None and self.state != "FAULT":
-            err_m = np.abs(obs.q - q_cmd) * self._joint_scale
+            err_m = self._tracking_error_m(obs.q, q_cmd)
             limit_m = self.cfg.tracking_error_factor * self.limits.repeatability_m
-            if float(err_m.max()) > limit_m:
-                j = int(np.argmax(err_m))
+            err_max_m = max(err_m)
+            if err_max_m > limit_m:
+                j = err_m.index(err_max_m)  # the first largest, as np.argmax
                 self.fault(t, "joint-block", joint=j, tracking_error_um=round(float(err_m[j]) * 1e6, 3),
                            limit_um=round(limit_m * 1e6, 3))
         age = t - float(obs.frame_t_s)
@@ -237,7 +269,9 @@ class SafetyMonitor:
                 p = np.asarray(obs.mtm_p, dtype=float)
                 prev = self._mtm_prev
                 if prev is not None and obs.mtm_t_s > prev[0]:
-                    speed = float(np.linalg.norm(p - prev[1])) / (float(obs.mtm_t_s) - prev[0])
+                    d = p - prev[1]
+                    # np.linalg.norm of a 1-D vector is sqrt(d . d) (same BLAS dot, same value)
+                    speed = math.sqrt(float(d.dot(d))) / (float(obs.mtm_t_s) - prev[0])
                     jump = speed > self.cfg.mtm_max_speed_m_s
                 if prev is None or obs.mtm_t_s > prev[0]:
                     self._mtm_prev = (float(obs.mtm_t_s), p.copy())
@@ -269,6 +303,14 @@ class SafetyMonitor:
         if self.lateral == "teleop" and (self.state in ("HOLD", "RETRACT") or "mtm-stale" in self._pending):
             return dataclasses.replace(obs, pedal=True)
         return obs
+
+    def _tracking_error_m(self, q: Any, q_cmd: Vec) -> list[float]:
+        """``|q - q_cmd|`` per joint in metres at the tip (tilt and roll times the lever)."""
+        q_l = q.tolist() if type(q) is np.ndarray and q.dtype.kind == "f" else None
+        if q_l is None or len(q_l) != self._n_joints or q_cmd.shape != (self._n_joints,):
+            return (np.abs(q - q_cmd) * self._joint_scale).ravel().tolist()  # general shapes: numpy's broadcasting
+        # Python floats: the same IEEE values as numpy's elementwise abs, subtract and multiply.
+        return [abs(a - b) * k for a, b, k in zip(q_l, q_cmd.tolist(), self._joint_scale_l)]
 
     def _begin_retract(self, t_s: float, obs: Observation) -> None:
         self._retract_from = np.asarray(obs.tip_p, dtype=float).copy()
@@ -344,7 +386,9 @@ class SafetyMonitor:
         """The joint velocity to send: QP failures counted, NaN refused, clipped to the limits."""
         t = float(obs.t_s)
         resp = set(self.responses)
-        out = np.zeros(5)
+        n = self._n_joints
+        out_l: list[float] = [0.0] * n
+        out: Vec | None = None  # a candidate of another length (then numpy's broadcasting decides)
         if not found:
             self._qp_failures += 1
             self._pending.add("qp-failed")
@@ -361,8 +405,40 @@ class SafetyMonitor:
                 self._pending.add("nonfinite-command")
                 resp.add("zero")
             elif self.state not in ("FAULT", "HOLD") and not self._rejected:
-                out = cand
+                if cand.size == n:
+                    out_l = cand.tolist()
+                else:
+                    out = cand
         q = np.asarray(obs.q, dtype=float) if _finite(obs.q) else None
+        if out is not None or (q is not None and q.shape != (n,)) or (
+                self._q_cmd is not None and self._q_cmd.shape != (n,)):
+            out = self._joint_velocity_array(np.array(out_l) if out is None else out, q)
+        else:
+            out = self._joint_velocity_floats(out_l, q)
+        self._finish(t, None, resp, final=True)
+        return out
+
+    def _joint_velocity_floats(self, out_l: list[float], q: Vec | None) -> Vec:
+        # _joint_velocity_array on Python floats: subtract, divide, multiply and add are the same
+        # IEEE operations; np.clip(v, lo, hi) is min(max(v, lo), hi) and np.minimum/np.maximum
+        # pick the second operand on ties (signed zeros), as _clip, min0 and max0 do.
+        dt = self.dt_s
+        ql, qu = self._q_lower_l, self._q_upper_l
+        out_l = [_clip(v, -m, m) for v, m in zip(out_l, self._qd_max_l)]
+        if q is not None:
+            q_l = q.tolist()
+            out_l = [_clip(v, _min0((lo - x) / dt), _max0((hi - x) / dt)) for v, x, lo, hi in zip(out_l, q_l, ql, qu)]
+            if self._q_cmd is None or (self.state == "FAULT" and not self._ref_frozen):
+                self._q_cmd = np.array([_clip(x, lo, hi) for x, lo, hi in zip(q_l, ql, qu)])  # hold where it is
+                self._ref_frozen = self.state == "FAULT"
+        if self._q_cmd is not None:
+            # The setpoint integrates the commanded velocity (see _joint_velocity_array).
+            self._q_cmd = np.array([_clip(c + v * dt, lo, hi)
+                                    for c, v, lo, hi in zip(self._q_cmd.tolist(), out_l, ql, qu)])
+        return np.array(out_l)
+
+    def _joint_velocity_array(self, out: Vec, q: Vec | None) -> Vec:
+        """Clip ``out`` to the velocity and position limits and integrate the setpoint (numpy, any shape)."""
         # ndarray.clip: np.clip's ufunc without its dispatch layers (same values)
         out = out.clip(-self.limits.qd_max, self.limits.qd_max)
         if q is not None:
@@ -377,7 +453,6 @@ class SafetyMonitor:
             # quantised robot follows it without accumulating rounding, and a jammed joint shows
             # as a growing tracking error.
             self._q_cmd = (self._q_cmd + out * self.dt_s).clip(self.limits.q_lower, self.limits.q_upper)
-        self._finish(t, None, resp, final=True)
         return out
 
     def joint_target(self) -> Vec | None:
@@ -407,6 +482,22 @@ class SafetyMonitor:
     def state_code(self) -> int:
         """Index of the state in :data:`SAFETY_STATES` (the trajectory's ``safety_state`` column)."""
         return SAFETY_STATES.index(self.state)
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float: ``min(max(v, lo), hi)``, ties (signed zeros) to the bound, as numpy."""
+    r = v if v > lo else lo
+    return r if r < hi else hi
+
+
+def _min0(v: float) -> float:
+    """``np.minimum(v, 0.0)`` of one finite float (a tie gives the second operand, +0.0)."""
+    return v if v < 0.0 else 0.0
+
+
+def _max0(v: float) -> float:
+    """``np.maximum(v, 0.0)`` of one finite float (a tie gives the second operand, +0.0)."""
+    return v if v > 0.0 else 0.0
 
 
 def _has_nonfinite(v: Any) -> bool:

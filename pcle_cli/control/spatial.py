@@ -15,6 +15,8 @@ orientation-locked experiments.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
@@ -56,10 +58,12 @@ def rodrigues(R: ArrayLike) -> Array:
     re-orthonormalises, is used.
     """
     Rm = np.asarray(R, dtype=float).reshape(3, 3)
-    c = 0.5 * (Rm[0, 0] + Rm[1, 1] + Rm[2, 2] - 1.0)
-    w = 0.5 * np.array([Rm[2, 1] - Rm[1, 2], Rm[0, 2] - Rm[2, 0], Rm[1, 0] - Rm[0, 1]])
+    # Python floats take the same IEEE values as numpy's scalar arithmetic (no FMA either).
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = Rm.tolist()
+    c = 0.5 * (r00 + r11 + r22 - 1.0)
+    w = np.array([0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)])
     if -0.99 < c <= 1.0 + 1e-12:
-        s = float(np.linalg.norm(w))
+        s = math.sqrt(float(w.dot(w)))  # np.linalg.norm of a 1-D vector (same dot, same value)
         if s < 1e-12:
             return w  # identity: first order, the vector part is the rotation vector
         angle = float(np.arctan2(s, min(c, 1.0)))

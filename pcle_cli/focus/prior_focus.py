@@ -43,6 +43,7 @@ Choices where the print leaves room:
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Literal
 
@@ -117,8 +118,8 @@ class PriorFocus:
         if normal is None:
             return _UP
         n = np.asarray(normal, dtype=np.float64).reshape(3)
-        norm = float(np.linalg.norm(n))
-        if not np.isfinite(norm) or norm < 1e-12:
+        norm = math.sqrt(float(n.dot(n)))  # np.linalg.norm of a 1-D vector (same dot, same value)
+        if not math.isfinite(norm) or norm < 1e-12:
             raise ConfigError(f"axial controller: normal must be a non-zero finite 3-vector, got {n.tolist()}")
         return n / norm
 

@@ -200,7 +200,12 @@ class ComposedFramework:
             raise TypeError(f"{self.name}: step() takes an Observation (measurements only), got {type(obs).__name__}")
         xd_lat = _lock(self.lateral_source.velocity(obs), self.lock_orientation)
         xd, mode, info = self.axial_source.combine(obs, xd_lat)
-        return Command(xd_des=_lock(np.asarray(xd, dtype=float), self.lock_orientation), axial_mode=mode, info=info)
+        xd = np.asarray(xd, dtype=float)
+        if xd is xd_lat and self.lock_orientation:
+            pass  # the lateral twist passed through: already our own locked copy
+        else:
+            xd = _lock(xd, self.lock_orientation)
+        return Command(xd_des=xd, axial_mode=mode, info=info)
 
 
 def manual() -> ComposedFramework:

@@ -92,3 +92,39 @@ def test_bench_stage_registered() -> None:
     assert "qp" in stages
     run = stages["qp"].setup()
     assert run().found
+
+
+def _reference_solve(qp: VelocityQP, J: np.ndarray, xd: np.ndarray, q: np.ndarray, w: np.ndarray | None = None):
+    """The straightforward formulation: fresh matrices, qpsolvers.solve_qp, np.clip."""
+    from qpsolvers import solve_qp
+
+    w = np.ones(6) if w is None else w
+    lb, ub = qp.bounds(q)
+    Jw = J * (w * w)[:, None]
+    P = J.T @ Jw + qp.damping * np.eye(qp.n)
+    qd = solve_qp(P, -(Jw.T @ xd), lb=lb, ub=ub, solver="daqp")
+    return None if qd is None else np.clip(qd, lb, ub)
+
+
+def test_solution_bitwise_equal_to_the_straightforward_formulation(qp: VelocityQP) -> None:
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        J = sher_like_jacobian(tilt_rad=float(rng.uniform(-0.4, 0.4)))
+        q = rng.uniform(QL, QU)
+        if k % 5 == 0:
+            q[rng.integers(5)] = QU[0]  # at a limit: a zero bound
+        xd = rng.normal(scale=[3e-3, 3e-3, 3e-3, 0.2, 0.2, 0.2])
+        w = None if k % 3 else rng.uniform(0.5, 2.0, 6)
+        sol = qp.solve(J, xd, q, weights=w)
+        want = _reference_solve(qp, J, xd, q, w)
+        assert sol.found and want is not None
+        assert sol.qd.tobytes() == want.tobytes()
+
+
+def test_box_bounds_lists_equal_bounds(qp: VelocityQP) -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        q = rng.uniform(QL * 1.2, QU * 1.2)
+        lb, ub = qp.bounds(q)
+        lb_l, ub_l = qp._bounds_lists(q.tolist())
+        assert np.array(lb_l).tobytes() == lb.tobytes() and np.array(ub_l).tobytes() == ub.tobytes()

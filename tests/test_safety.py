@@ -168,3 +168,71 @@ def test_teleop_hold_presents_the_clutch() -> None:
     seen = m.pre_step(obs(DT, mtm_p=np.array([0.0, 0.0, -0.02])))  # 20 mm in 5 ms: a jump
     assert m.state == "HOLD" and seen is not None and seen.pedal is True
     assert dataclasses.fields(seen) == dataclasses.fields(Observation)
+
+
+# --------------------------------------------------------------------------- fast paths
+
+
+def test_finite_fast_path_agrees_with_the_exact_check() -> None:
+    from pcle_cli.control.safety import _finite, _finite_exact
+
+    rng = np.random.default_rng(3)
+    values = [np.nan, np.inf, -np.inf, 1e300, -1e300, 1e308, 0.5, -0.0]
+    for _ in range(2000):
+        arrays = []
+        for shape in ((5,), (3,), (3, 3), (6,)):
+            a = rng.uniform(-1, 1, shape)
+            if rng.random() < 0.2:
+                a.flat[rng.integers(a.size)] = rng.choice(values)
+            arrays.append(a)
+        scalars = [float(rng.choice(values)) if rng.random() < 0.1 else 0.25, None]
+        assert _finite(*arrays, *scalars) == _finite_exact(*arrays, *scalars)
+    assert _finite(np.array([1e308, 1e308])) is False  # an overflowing sum, as before
+    assert _finite(np.array([1, 2], dtype=np.int64), 3) is True
+
+
+def test_std_below_agrees_with_numpy_std() -> None:
+    from pcle_cli.control.safety import _std_below
+
+    rng = np.random.default_rng(4)
+    for i in range(1500):
+        shape = (int(rng.integers(1, 120)), int(rng.integers(1, 120)))
+        img = (rng.uniform(0, 1) + 10 ** rng.uniform(-5, -0.5) * rng.standard_normal(shape)).astype(np.float32)
+        if i % 3 == 0:
+            img = np.clip(img, 0, None)
+        threshold = float(10 ** rng.uniform(-4, -1))
+        want = bool(float(img.std()) < threshold)
+        assert _std_below(img, threshold) == want
+        assert _std_below(img, threshold, float(np.sum(img))) == want
+
+
+def _joint_velocity_reference(m: SafetyMonitor, out: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The array formulas of joint_velocity (clip to speed, then position limits; integrate the setpoint)."""
+    lim = m.limits
+    out = np.clip(out, -lim.qd_max, lim.qd_max)
+    out = np.clip(out, np.minimum((lim.q_lower - q) / m.dt_s, 0.0), np.maximum((lim.q_upper - q) / m.dt_s, 0.0))
+    q_cmd = q.clip(lim.q_lower, lim.q_upper) if m._q_cmd is None else m._q_cmd
+    return out, np.clip(q_cmd + out * m.dt_s, lim.q_lower, lim.q_upper)
+
+
+def test_joint_velocity_floats_bitwise_equal_to_array_formulas() -> None:
+    rng = np.random.default_rng(5)
+    m, _ = monitor()
+    checked = 0
+    for k in range(400):
+        q = rng.uniform(LIMITS.q_lower * 1.05, LIMITS.q_upper * 1.05)
+        if k % 7 == 0:
+            q[rng.integers(5)] = LIMITS.q_upper[0]  # exactly at a limit: signed zeros
+        qd = rng.normal(scale=0.5, size=5) * np.array([0.01, 0.01, 0.01, 1.0, 2.0])
+        o = obs(k * DT, q=q)
+        m.pre_step(o)
+        m.command(o, LATERAL)
+        want, want_cmd = _joint_velocity_reference(m, qd, q)
+        if m.state in ("FAULT", "HOLD"):
+            break
+        got = m.joint_velocity(o, qd, True)
+        assert got.tobytes() == want.tobytes()
+        assert m.joint_target().tobytes() == want_cmd.tobytes()
+        m._q_cmd = None  # start each tick from the measured q (no tracking-error fault)
+        checked += 1
+    assert checked == 400

@@ -79,19 +79,46 @@ class SafetyLimits:
                    float(robot.lever_m), float(robot.cfg.repeatability_um) * 1e-6)
 
 
-def frame_flags(frame: np.ndarray | None, cfg: SafetyConfig) -> tuple[bool, bool]:
+def frame_flags(frame: np.ndarray | None, cfg: SafetyConfig, frame_sum: float | None = None) -> tuple[bool, bool]:
     """``(blank, saturated)`` from the frame's own statistics (no truth).
 
     Blank: not saturated and almost no structure (std below ``blank_std``) -- a dead source or
     detector, or far out of range. Saturated: at least ``saturated_fraction`` of the pixels at
     or above ``saturated_level`` of full scale -- the front-focus / contact signature.
+    ``frame_sum`` is ``float(np.sum(frame))`` when the caller has it already.
     """
     if frame is None or frame.size == 0:
         return False, False
     img = np.asarray(frame, dtype=np.float32)
     saturated = bool(np.count_nonzero(img >= cfg.saturated_level) >= cfg.saturated_fraction * img.size)
-    blank = not saturated and bool(float(img.std()) < cfg.blank_std)
+    # np.sum of a float32 array is a float32 sum of the same values (what _std_below's bound needs)
+    same = type(frame) is np.ndarray and frame.dtype == np.float32
+    blank = not saturated and _std_below(img, cfg.blank_std, frame_sum if same else None)
     return blank, saturated
+
+
+def _std_below(img: np.ndarray, threshold: float, img_sum: float | None = None) -> bool:
+    """``float(img.std()) < threshold``, without the two-pass std when the frame clearly has structure.
+
+    For a non-negative float32 image the sums ``S1 = sum(x)`` and ``S2 = sum(x^2)`` are within
+    ``gamma = (n + 1) u`` (relative, any summation order) of their exact values, which bounds the
+    exact variance ``S2/n - (S1/n)^2`` from below. When that bound puts the std above twice
+    the threshold, numpy's std (itself far closer than a factor 2) is above it too: not below.
+    Otherwise (near the threshold, negative or non-finite pixels) the std is computed.
+    """
+    n = img.size
+    gamma = (n + 1) * 2.0 ** -24
+    if img.dtype == np.float32 and img.flags.c_contiguous and threshold > 0.0 and gamma < 0.01:
+        flat = img.reshape(-1)
+        if float(flat.min()) >= 0.0:
+            s1 = float(flat.sum()) if img_sum is None else float(img_sum)
+            s2 = float(np.dot(flat, flat))
+            if math.isfinite(s1) and math.isfinite(s2):
+                mean_hi = s1 / (1.0 - gamma) / n
+                var_lo = s2 / (1.0 + gamma) / n - mean_hi * mean_hi
+                if var_lo > 4.0 * threshold * threshold:
+                    return False
+    return bool(float(img.std()) < threshold)
 
 
 #: Below this sum of magnitudes every element is finite and no partial sum, in any order, overflows.
@@ -279,7 +306,7 @@ class SafetyMonitor:
                 self._pending.add("mtm-jump")
         if obs.frame is not None and obs.frame_index != self._frame_key:
             self._frame_key = obs.frame_index
-            self._frame_flags = frame_flags(obs.frame, self.cfg)
+            self._frame_flags = frame_flags(obs.frame, self.cfg, frame_sum=frame_sum)
         if self._frame_flags[0]:
             self._pending.add("blank-frame")
         if self._frame_flags[1]:

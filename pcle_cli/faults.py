@@ -189,15 +189,23 @@ class FaultInjector:
         self.faults = tuple(faults)
         self._by_kind: dict[str, tuple[Fault, ...]] = {
             k: tuple(f for f in self.faults if f.kind == k) for k in FAULT_KINDS}
+        # Per stream: whether any fault acts on it at all (most trials have none; the per-tick
+        # calls then return at once).
+        self._image = bool(self._by_kind["image-stall"] or self._by_kind["image-blank"]
+                           or self._by_kind["image-saturated"])
+        self._force = bool(self._by_kind["force-stall"] or self._by_kind["force-nan"])
+        self._mtm = bool(self._by_kind["mtm-stall"] or self._by_kind["mtm-jump"])
 
     def _active(self, kind: str, t_s: float) -> Fault | None:
         for f in self._by_kind[kind]:
-            if f.active(t_s):
+            if f.t_s - 1e-12 <= t_s < f.end_s - 1e-12:  # Fault.active, inlined
                 return f
         return None
 
     def frame(self, t_s: float, img: np.ndarray) -> np.ndarray | None:
         """The frame as it arrives (``None``: no frame arrives); precedence as in :data:`STREAM_PRECEDENCE`."""
+        if not self._image:
+            return img
         if self._active("image-stall", t_s):
             return None
         if self._active("image-blank", t_s):
@@ -208,6 +216,8 @@ class FaultInjector:
 
     def wrench(self, t_s: float, w: np.ndarray) -> tuple[np.ndarray, bool]:
         """``(reading, arrived)`` of the force/torque sensor; precedence as in :data:`STREAM_PRECEDENCE`."""
+        if not self._force:
+            return w, True
         if self._active("force-stall", t_s):
             return w, False
         if self._active("force-nan", t_s):
@@ -219,7 +229,7 @@ class FaultInjector:
 
         Precedence as in :data:`STREAM_PRECEDENCE`.
         """
-        if p is None:
+        if p is None or not self._mtm:
             return p, True
         if self._active("mtm-stall", t_s):
             return p, False

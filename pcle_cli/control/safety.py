@@ -60,6 +60,10 @@ RESPONSES: tuple[str, ...] = ("no-advance", "stop-axial", "stop-lateral", "zero"
 
 EventSink = Callable[..., None]
 
+_HOLD_BLOCKERS = frozenset({"frame-stale", "mtm-stale", "force-stale", "mtm-jump"})
+_STREAM_STALE = frozenset({"force-stale", "mtm-stale"})
+_NO_ADVANCE = frozenset({"blank-frame", "saturated-frame", "explore-guard"})
+
 
 @dataclass(frozen=True)
 class SafetyLimits:
@@ -216,6 +220,7 @@ class SafetyMonitor:
         self._frame_sum = 0.0
         self._frame_flags = (False, False)
         self._rejected = False
+        self._accepted_obs: Observation | None = None
 
     # ------------------------------------------------------------------ events
 
@@ -254,6 +259,7 @@ class SafetyMonitor:
         t = float(obs.t_s)
         self._pending = set()
         self._rejected = False
+        self._accepted_obs = None
         if obs.frame is None:
             frame_sum = None
         elif obs.frame is self._sum_frame and obs.frame_index == self._sum_frame_index:
@@ -269,6 +275,7 @@ class SafetyMonitor:
             if "nonfinite-input" not in self.causes:
                 self._event(t, "input_rejected", fields=bad)
             return None
+        self._accepted_obs = obs
         if self.lateral == "hand":
             return obs
         q_cmd = self._q_cmd if q_commanded is None else np.asarray(q_commanded, dtype=float)
@@ -320,7 +327,7 @@ class SafetyMonitor:
                 self._set_state(t, "HOLD", "mtm-jump")
                 self._hold_ok_since = None
         elif self.state == "HOLD":
-            clear = not ({"frame-stale", "mtm-stale", "force-stale", "mtm-jump"} & self._pending)
+            clear = self._pending.isdisjoint(_HOLD_BLOCKERS)
             if not clear:
                 self._hold_ok_since = None
             elif self._hold_ok_since is None:
@@ -389,21 +396,21 @@ class SafetyMonitor:
         xd = xd.copy()
         a = np.asarray(obs.tip_R, dtype=float)[:, 2]
         v = xd[:3]
-        if {"force-stale", "mtm-stale"} & self._pending:
-            v = a * float(a @ v)
+        if not self._pending.isdisjoint(_STREAM_STALE):
+            v = a * float(a.dot(v))
             xd[3:] = 0.0
             resp.add("stop-lateral")
         if "frame-stale" in self._pending:
-            v = v - a * float(a @ v)
+            v = v - a * float(a.dot(v))
             resp.add("stop-axial")
-        adv = float(a @ v)
+        adv = float(a.dot(v))  # ndarray.dot: the same BLAS dot as a @ v
         if adv > 0.0 and axial_mode == "explore":
             self._pending.add("explore-guard")
-        if {"blank-frame", "saturated-frame", "explore-guard"} & self._pending:
+        if not self._pending.isdisjoint(_NO_ADVANCE):
             resp.add("no-advance")  # armed: any advance is removed
             if adv > 0.0:
                 v = v - a * adv
-        adv = float(a @ v)
+        adv = float(a.dot(v))
         if adv > self.max_advance_m_s:
             v = v - a * (adv - self.max_advance_m_s)
         xd[:3] = v
@@ -436,7 +443,9 @@ class SafetyMonitor:
                     out_l = cand.tolist()
                 else:
                     out = cand
-        q = np.asarray(obs.q, dtype=float) if _finite(obs.q) else None
+        # The observation pre_step accepted this tick has a finite q already.
+        q_ok = obs is self._accepted_obs or _finite(obs.q)
+        q = np.asarray(obs.q, dtype=float) if q_ok else None
         if out is not None or (q is not None and q.shape != (n,)) or (
                 self._q_cmd is not None and self._q_cmd.shape != (n,)):
             out = self._joint_velocity_array(np.array(out_l) if out is None else out, q)

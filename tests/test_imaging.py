@@ -156,3 +156,60 @@ def test_split_motion_filter_equals_filter2d() -> None:
         ref = cv2.filter2D(img, -1, ker, borderType=cv2.BORDER_REFLECT)
         assert np.allclose(_filter_sparse(img, ker, out, scratch), ref, atol=1e-5)
     assert len(scratch) == 2
+
+
+def test_read_window_covers_the_core_removal_kernel(imager: PcleImager) -> None:
+    """Noise and core removal run on the crop plus OpenCV's kernel reach: the crop is unchanged."""
+    import cv2
+
+    from pcle_cli.sim.imaging import _gaussian_radius_px
+
+    n, c0, side = imager.work_px, imager._crop0, imager.crop_px
+    r0, r1 = imager._read
+    assert 0 < r0 < c0 and r1 == n - r0
+    x = np.random.default_rng(4).random((n, n), dtype=np.float32)
+    sigma = imager._removal_sigma_px
+    full = cv2.GaussianBlur(x, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    part = cv2.GaussianBlur(x[r0:r1, r0:r1], (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    assert np.array_equal(full[c0:c0 + side, c0:c0 + side], part[c0 - r0:c0 - r0 + side, c0 - r0:c0 - r0 + side])
+    # the radius is OpenCV's: one pixel less changes the crop's edge
+    k = _gaussian_radius_px(sigma)
+    assert not np.array_equal(full, cv2.GaussianBlur(x, (2 * k - 1, 2 * k - 1), sigma, borderType=cv2.BORDER_REPLICATE))
+    assert np.array_equal(full, cv2.GaussianBlur(x, (2 * k + 1, 2 * k + 1), sigma, borderType=cv2.BORDER_REPLICATE))
+
+
+def test_probe_at_rest_reuses_the_core_light_only() -> None:
+    """Same inputs: the core light of the last frame is reused; the frame is what a fresh
+    computation gives, with new noise; another texture is never served from the cache."""
+    import copy
+
+    a, b = PcleImager(ImagingConfig(), 0), PcleImager(ImagingConfig(), 0)
+    pose = (0.72e-3, (1e-4, -2e-4), 0.3, (2e-3, 1e-3))
+    a.render(*pose)
+    b.render(*pose)
+    light = a._last_light
+    again = a.render(*pose)
+    assert a._last_light is light  # reused
+    b._last_light = None  # forces the full computation
+    fresh = b.render(*pose)
+    assert np.array_equal(again, fresh)
+    assert not np.array_equal(again, a.render(0.72e-3, (1e-4, -2e-4), 0.3, (2e-3, 0.0)))
+    tex = copy.copy(a.texture)
+    tex.levels = [np.full_like(level, 0.5) for level in a.texture.levels]
+    a.texture = tex
+    a.render(*pose)
+    assert a._last_light is not light and a._last_light[0][-1] is tex
+
+
+def test_axial_motion_reuses_the_warp() -> None:
+    """Same position and roll at another distance (same level): the kept warp gives the frame
+    a fresh warp gives."""
+    a, b = PcleImager(ImagingConfig(), 0), PcleImager(ImagingConfig(), 0)
+    for d_mm in (0.70, 0.74):
+        assert a._pyramid_level(a.blur_sigma_um(d_mm * 1e-3)) == 0
+        fa = a.render(d_mm * 1e-3, (3e-4, 1e-4), 0.7, (1e-3, 0.0))
+        for grid in b._levels.values():
+            grid.warp_key[0] = None  # forces the warp
+        fb = b.render(d_mm * 1e-3, (3e-4, 1e-4), 0.7, (1e-3, 0.0))
+        assert np.array_equal(fa, fb)
+    assert a._levels[0].warp_key[0] is not None and a._levels[0].warp_key[0][0] is a.texture

@@ -58,7 +58,11 @@ noise is linear and is kept in the cheapest space: the glow (a multiple of the m
 light), the photon count and the axial collection act on the core vector; the bilinear
 up-sampling of a coarse pyramid level and the crop to the window are folded into a
 per-level sparse integration operator, built once; flat-field division and scaling are
-one multiply by a precomputed field of the crop; buffers are preallocated.
+one multiply by a precomputed field of the crop; buffers are preallocated. The detector
+noise and the core removal run on the read window only (the crop plus the reach of
+OpenCV's kernel, 374 px). Each level keeps its last texture warp (reused while only the
+distance or the velocity changes) and the imager its last core light (reused for repeated
+inputs, a probe at rest); both give the values a fresh computation gives.
 
 Calibration (``pcle sweep``, default profile, seeds 0-3): the blur sigma
 ``hypot(psf_floor_um, defocus_slope |d - d_opt| / 2)`` with the 1.2 um floor and a
@@ -126,6 +130,15 @@ def _fallback_sigma(spacing_px: float) -> float:
     return 0.5 * spacing_px
 
 
+def _gaussian_radius_px(sigma_px: float) -> int:
+    """Radius of the kernel ``cv2.GaussianBlur(float32 image, (0, 0), sigma_px)`` uses.
+
+    OpenCV sizes it as ``cvRound(8 sigma + 1) | 1`` taps for floating-point images
+    (round half to even, as Python's ``round``).
+    """
+    return (int(round(8.0 * sigma_px + 1.0)) | 1) // 2
+
+
 def _removal_sigma(spacing_px: float) -> float:
     """Sigma (px) of the project's Gaussian core removal for a core spacing."""
     try:
@@ -153,6 +166,8 @@ class _LevelGrid:
     m: int  # grid side
     integrate: sp.csr_matrix  # (cores, m*m): core integration of the up-sampled, cropped grid
     mean_weights: np.ndarray  # (m*m,): mean of the up-sampled, cropped grid over the window
+    warped: np.ndarray  # (m, m) the texture warped to the grid, kept for the next frame
+    warp_key: list[object]  # [inputs of ``warped``]: texture, position, roll
     buf: np.ndarray  # (m, m) working buffers
     buf2: np.ndarray
     scratch: dict[int, np.ndarray]  # reused buffers of the split motion filter
@@ -205,11 +220,23 @@ class PcleImager:
         bank_rng = np.random.default_rng([self.seed, NOISE_BANK_STREAM])
         self._bank = bank_rng.standard_normal((2 * self.work_px, 2 * self.work_px), dtype=np.float32)
         self._levels: dict[int, _LevelGrid] = {}
+        #: (inputs, photo-electrons per core) of the last frame (see :meth:`_core_light`).
+        self._last_light: tuple[tuple[object, ...], np.ndarray] | None = None
         n = self.work_px
-        self._noisy = np.empty((n, n), np.float32)
-        self._filtered = np.empty((n, n), np.float32)
-        scale = 1.0 / cfg.full_scale_e
         c0, side = self._crop0, self.crop_px
+        # Read window: the pixels of the work window the output depends on (the whole window
+        # for raw output; else the crop plus the reach of OpenCV's core-removal kernel).
+        # Noise and core removal are computed on it only; the values are the same.
+        if cfg.raw_output:
+            r0 = 0
+        else:
+            reach = _gaussian_radius_px(self._removal_sigma_px) if cfg.core_removal == "gaussian" else 0
+            r0 = max(0, c0 - reach)
+        self._read = (r0, n - r0)
+        n_read = n - 2 * r0
+        self._noisy = np.empty((n_read, n_read), np.float32)
+        self._filtered = np.empty((n_read, n_read), np.float32)
+        scale = 1.0 / cfg.full_scale_e
         if cfg.core_removal == "gaussian":
             # crop / flat * scale as one multiply by a precomputed field
             self._crop_gain = (scale / self._bundle.flat[c0:c0 + side, c0:c0 + side]).astype(np.float32)
@@ -346,7 +373,7 @@ class PcleImager:
         integrate = (self._bundle.integrate.astype(np.float64) @ up).astype(np.float32).tocsr()
         integrate.eliminate_zeros()
         mean_w = np.asarray(up.sum(axis=0)).ravel() / float(n * n)
-        grid = _LevelGrid(f, m, integrate, mean_w.astype(np.float32),
+        grid = _LevelGrid(f, m, integrate, mean_w.astype(np.float32), np.empty((m, m), np.float32), [None],
                           np.empty((m, m), np.float32), np.empty((m, m), np.float32), {})
         self._levels[k] = grid
         return grid
@@ -361,19 +388,24 @@ class PcleImager:
         m = grid.m
         grid_um = self.px_um * (1 << k)
         scale = grid_um / (tex.level_px_m(k) * 1e6)
-        cx, cy = tex.to_level_px(xy_m, k)
-        ca, sa = math.cos(roll_rad), math.sin(roll_rad)
-        # Map grid pixel (u, v) about the grid centre to level pixels, rotated by roll.
-        u0 = (m - 1) / 2.0
-        a = np.array([[scale * ca, -scale * sa, 0.0], [scale * sa, scale * ca, 0.0]])
-        a[0, 2] = cx - (a[0, 0] * u0 + a[0, 1] * u0)
-        a[1, 2] = cy - (a[1, 0] * u0 + a[1, 1] * u0)
-        img = cv2.warpAffine(tex.levels[k], a, (m, m), dst=grid.buf,
-                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT101)
+        # The warp depends on the pose only: a probe moving along its axis alone reuses it.
+        warp_key = (tex, float(xy_m[0]), float(xy_m[1]), float(roll_rad))
+        img = grid.warped
+        if grid.warp_key[0] != warp_key:
+            cx, cy = tex.to_level_px(xy_m, k)
+            ca, sa = math.cos(roll_rad), math.sin(roll_rad)
+            # Map grid pixel (u, v) about the grid centre to level pixels, rotated by roll.
+            u0 = (m - 1) / 2.0
+            a = np.array([[scale * ca, -scale * sa, 0.0], [scale * sa, scale * ca, 0.0]])
+            a[0, 2] = cx - (a[0, 0] * u0 + a[0, 1] * u0)
+            a[1, 2] = cy - (a[1, 0] * u0 + a[1, 1] * u0)
+            cv2.warpAffine(tex.levels[k], a, (m, m), dst=img,
+                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT101)
+            grid.warp_key[0] = warp_key
         intrinsic_px = _LEVEL_SIGMA_PX if k > 0 else 0.35
         resid_px = math.sqrt(max(0.0, (sigma_um / grid_um) ** 2 - intrinsic_px**2))
         if resid_px > 0.2:
-            cv2.GaussianBlur(img, (0, 0), resid_px, dst=img, borderType=cv2.BORDER_REFLECT)
+            img = cv2.GaussianBlur(img, (0, 0), resid_px, dst=grid.buf, borderType=cv2.BORDER_REFLECT)
         # Motion blur: tissue moves by -v relative to the probe; express in the rotated grid.
         speed = float(np.hypot(speed_m_s[0], speed_m_s[1]))
         length_px = speed * self.cfg.exposure_s * 1e6 / grid_um
@@ -402,6 +434,34 @@ class PcleImager:
             self._offset_block = (block, frng.integers(0, self.work_px, (_OFFSET_BLOCK_N, 2)).tolist())
         o1, o2 = self._offset_block[1][row]
         return o1, o2
+
+    def _core_light(self, distance_m: float, xy_m: np.ndarray, roll_rad: float,
+                    speed_m_s: np.ndarray) -> np.ndarray:
+        """Photo-electrons per core (before the detector noise) for a pose; read-only result.
+
+        Confocal integral + non-confocal glow (proportional to the mean light), times the
+        photon count and the axial collection, in core space. A probe at rest renders the
+        same pose frame after frame: the last result is kept and reused for the same inputs
+        (and the same texture), only the noise differs.
+        """
+        key = (float(distance_m), float(xy_m[0]), float(xy_m[1]), float(roll_rad),
+               float(speed_m_s[0]), float(speed_m_s[1]), self.texture)
+        last = self._last_light
+        if last is not None and last[0] == key:
+            return last[1]
+        img, grid = self._optical_grid(distance_m, xy_m, roll_rad, speed_m_s)
+        pixels = img.reshape(-1)
+        cores = grid.integrate @ pixels
+        if self._core_glow is not None:
+            if grid.factor == 1:  # the window mean: a plain mean of the grid's centre
+                o, n = (grid.m - self.work_px) // 2, self.work_px
+                mean = cv2.sumElems(img[o:o + n, o:o + n])[0] / (n * n)
+            else:
+                mean = float(grid.mean_weights @ pixels)
+            cores += np.float32(mean) * self._core_glow
+        cores *= np.float32(self.cfg.photons_peak_e * self.collection(distance_m))
+        self._last_light = (key, cores)
+        return cores
 
     # ------------------------------------------------------------------ render
 
@@ -432,29 +492,18 @@ class PcleImager:
         if v.size == 1:  # a speed without direction: along the frame's x axis
             v = np.array([float(v[0]), 0.0])
         v = v[:2]
-        img, grid = self._optical_grid(distance_m, xy, roll_rad, v)
-        pixels = img.reshape(-1)
-        # Light per core: confocal integral + non-confocal glow (proportional to the mean
-        # light), times the photon count and the axial collection, in core space.
-        cores = grid.integrate @ pixels
-        if self._core_glow is not None:
-            if grid.factor == 1:  # the window mean: a plain mean of the grid's centre
-                o, n = (grid.m - self.work_px) // 2, self.work_px
-                mean = cv2.sumElems(img[o:o + n, o:o + n])[0] / (n * n)
-            else:
-                mean = float(grid.mean_weights @ pixels)
-            cores += np.float32(mean) * self._core_glow
-        cores *= np.float32(cfg.photons_peak_e * self.collection(distance_m))
+        cores = self._core_light(distance_m, xy, roll_rad, v)
         b = self._bundle
         raw = (b.emit @ cores).reshape(b.shape)  # >= 0: every operator is non-negative
-        # Detector noise: a window of the pre-drawn Gaussian bank at a per-frame offset.
+        # Detector noise: a window of the pre-drawn Gaussian bank at a per-frame offset (pixel
+        # (i, j) of the work window always meets bank value (o1 + i, o2 + j)), on the read window.
         o1, o2 = self._noise_offsets(self._frame_index)
         self._frame_index += 1
-        n = self.work_px
-        sd = np.add(raw, np.float32(cfg.read_noise_e**2), out=self._noisy)
+        r0, r1 = self._read
+        noisy = raw[r0:r1, r0:r1]
+        sd = np.add(noisy, np.float32(cfg.read_noise_e**2), out=self._noisy)
         cv2.sqrt(sd, dst=sd)
-        cv2.accumulateProduct(sd, self._bank[o1:o1 + n, o2:o2 + n], raw)  # raw += sd * z
-        noisy = raw
+        cv2.accumulateProduct(sd, self._bank[o1 + r0:o1 + r1, o2 + r0:o2 + r1], noisy)  # raw += sd * z
         if cfg.raw_output:
             out = noisy * np.float32(1.0 / cfg.full_scale_e)
             return np.clip(out, 0.0, 1.0, out=out)
@@ -462,8 +511,8 @@ class PcleImager:
         if cfg.core_removal == "gaussian":
             proc = cv2.GaussianBlur(noisy, (0, 0), self._removal_sigma_px, dst=self._filtered,
                                     borderType=cv2.BORDER_REPLICATE)
-        c0, side = self._crop0, self.crop_px
-        out = np.multiply(proc[c0:c0 + side, c0:c0 + side], self._crop_gain, out=self._cropped)
+        c0, side = self._crop0 - r0, self.crop_px
+        out = cv2.multiply(proc[c0:c0 + side, c0:c0 + side], self._crop_gain, dst=self._cropped)
         if cfg.black_level_e > 0.0:
             np.subtract(out, np.float32(cfg.black_level_e / cfg.full_scale_e), out=out)
         b_n = cfg.output_bin_n

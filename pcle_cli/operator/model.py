@@ -34,6 +34,7 @@ from pcle_cli.profile import OperatorConfig
 
 #: The tissue normal as the operator assumes it from the microscope view (DESIGN §3: ~ +z).
 ASSUMED_NORMAL = np.array([0.0, 0.0, 1.0])
+_NX, _NY, _NZ = ASSUMED_NORMAL.tolist()
 #: Time constant of the operator's running impression of sharpness [s] (~3 frames at 60 Hz).
 SHARPNESS_TAU_S = 0.05
 #: Fall of perceived sharpness (beyond half the perception noise) that makes the operator
@@ -46,6 +47,15 @@ COMPARE_S = 0.3
 #: Rate of the images on the operator's screen (paper §IV: 60 Hz); sets how much the
 #: operator's averaging over ``COMPARE_S`` reduces its perception noise.
 SCREEN_HZ = 60.0
+
+
+def _norm2(d: np.ndarray) -> float:
+    """``float(np.linalg.norm(d))`` of a 1-D float array without its dispatch overhead.
+
+    numpy's norm of a vector is ``sqrt(d.dot(d))``; the dot product is kept (not ``x*x + y*y``)
+    because it rounds differently (fused multiply-add) and runs must stay bit-identical.
+    """
+    return math.sqrt(d.dot(d))
 
 
 def smoothstep(x: float) -> float:
@@ -133,6 +143,7 @@ class Operator:
         self._t_turn: float | None = None
         #: The operator's impression of how bright an in-focus image is (starts at the prior).
         self.focus_brightness = cfg.brightness_focus
+        self._start_xy_m = path.start_xy_m
 
     # ------------------------------------------------------------------ loop helpers
 
@@ -162,17 +173,18 @@ class Operator:
     def act(self, t_s: float, percept: Percept | None) -> HandIntent:
         """The hand's intent at ``t_s`` given the (already delayed) percept."""
         trem, trem_v = self.tremor.sample(t_s)
-        zero = np.zeros(3)
         if percept is None:
             self._t_last = t_s
-            return HandIntent(t_s, zero, zero.copy(), trem, trem_v, True, False, "wait", "idle", 0.0)
+            return HandIntent(t_s, np.zeros(3), np.zeros(3), trem, trem_v, True, False, "wait", "idle", 0.0)
         sharp = self._update_sharpness(t_s, percept)
         v_lat = self._lateral(t_s, percept, sharp)
         v_ax = self._axial(t_s, percept, sharp) if self.phase != "done" else 0.0
         self._t_last = t_s
         done = self.phase == "done"
+        # v_ax * ASSUMED_NORMAL, component by component.
+        v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
         return HandIntent(
-            t_s, v_lat, v_ax * ASSUMED_NORMAL, trem, trem_v, not done, done, self.phase,
+            t_s, v_lat, v_axial, trem, trem_v, not done, done, self.phase,
             self._mode if not done else "idle", self.tracker.s_m,
         )
 
@@ -207,31 +219,32 @@ class Operator:
             return np.zeros(3)
         speed = cfg.speed_mm_s * 1e-3 * self.speed_factor(t_s, sharp)
         if self.phase == "approach":
-            start = self.path.start_xy_m
-            d = start - p
-            dist = float(np.linalg.norm(d))
+            d = self._start_xy_m - p
+            dist = _norm2(d)
             if dist > self.tolerance_m:
                 return self._velocity_towards(d, dist, speed)
             self.phase = "track"
-        self.tracker.update(p)
-        if self.tracker.done:
+        px, py = p.tolist()
+        tracker = self.tracker
+        tracker.update_xy(px, py)
+        if tracker.done:
             self.phase = "done"
             return np.zeros(3)
         lookahead = cfg.lookahead_mm * 1e-3
-        target = self.path.point_at(self.tracker.s_m + lookahead)
-        d = target - p
-        dist = float(np.linalg.norm(d))
-        if self.tracker.remaining_m < lookahead:
+        tx, ty = self.path.point_at_xy(tracker.s_m + lookahead)
+        d = np.array([tx - px, ty - py])
+        dist = _norm2(d)
+        if tracker.remaining_m < lookahead:
             # Arriving: slow down in proportion to the distance left, never below a crawl.
             speed *= max(dist / lookahead, 0.2)
         return self._velocity_towards(d, dist, speed)
 
     @staticmethod
     def _velocity_towards(d_xy: np.ndarray, dist: float, speed: float) -> np.ndarray:
-        v = np.zeros(3)
         if dist > 1e-9:
-            v[:2] = d_xy / dist * speed
-        return v
+            dx, dy = d_xy.tolist()
+            return np.array([dx / dist * speed, dy / dist * speed, 0.0])
+        return np.zeros(3)
 
     def _axial(self, t_s: float, percept: Percept, sharp: float) -> float:
         """Signed axial speed along ``ASSUMED_NORMAL`` [m/s] (positive: retract)."""

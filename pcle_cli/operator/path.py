@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from bisect import bisect_left, bisect_right
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,19 @@ class TaskPath:
         self._seg_len = seg_len
         self._s = np.concatenate([[0.0], np.cumsum(seg_len)])
         self.closed = closed
+        # The same geometry as Python floats for the per-tick queries (closest point, point
+        # at an arc length): on a handful of segments plain float arithmetic is much cheaper
+        # than numpy dispatch, and each expression below is evaluated in the same order as
+        # the array formulas, so the results are bit-identical.
+        self._x0 = pts[:-1, 0].tolist()
+        self._y0 = pts[:-1, 1].tolist()
+        self._sx = seg[:, 0].tolist()
+        self._sy = seg[:, 1].tolist()
+        self._len = seg_len.tolist()
+        self._len_sq = (seg_len**2).tolist()
+        self._s_list = self._s.tolist()
+        self._length = self._s_list[-1]
+        self._end_x, self._end_y = pts[-1].tolist()
 
     # ------------------------------------------------------------------ builders
 
@@ -115,7 +129,7 @@ class TaskPath:
     @property
     def length_m(self) -> float:
         """Total arc length [m]."""
-        return float(self._s[-1])
+        return self._length
 
     @property
     def point_s_m(self) -> np.ndarray:
@@ -132,10 +146,14 @@ class TaskPath:
 
     def point_at(self, s_m: float) -> np.ndarray:
         """The point at arc length ``s_m`` (clipped to [0, length]) [m]."""
-        s = min(max(float(s_m), 0.0), self.length_m)
-        k = min(int(np.searchsorted(self._s, s, side="right")) - 1, len(self._seg) - 1)
-        u = (s - self._s[k]) / self._seg_len[k]
-        return self._points[k] + u * self._seg[k]
+        return np.array(self.point_at_xy(s_m))
+
+    def point_at_xy(self, s_m: float) -> tuple[float, float]:
+        """:meth:`point_at` as a tuple of floats (x, y) [m]."""
+        s = min(max(float(s_m), 0.0), self._length)
+        k = min(bisect_right(self._s_list, s) - 1, len(self._len) - 1)
+        u = (s - self._s_list[k]) / self._len[k]
+        return self._x0[k] + u * self._sx[k], self._y0[k] + u * self._sy[k]
 
     def tangent_at(self, s_m: float) -> np.ndarray:
         """Unit direction of the path at arc length ``s_m``."""
@@ -150,21 +168,50 @@ class TaskPath:
         -------
         (s_m, point (2,), distance_m)
         """
-        p = np.asarray(p_xy_m, dtype=float).reshape(-1)[:2]
-        s_hi = self.length_m if s_max_m is None else min(float(s_max_m), self.length_m)
+        px, py = np.asarray(p_xy_m, dtype=float).reshape(-1)[:2].tolist()
+        s, qx, qy, d = self.closest_xy(px, py, s_min_m, s_max_m)
+        return s, np.array([qx, qy]), d
+
+    def closest_xy(self, px: float, py: float, s_min_m: float = 0.0, s_max_m: float | None = None) -> tuple[float, float, float, float]:
+        """:meth:`closest` on floats: ``(s_m, x_m, y_m, distance_m)``.
+
+        Each segment overlapping the window gives its projection of the point, clipped to
+        the segment and to the window; the first nearest one wins (infinite or no distance:
+        the first segment's candidate, as an argmin over all segments would pick).
+        """
+        s_hi = self._length if s_max_m is None else min(float(s_max_m), self._length)
         s_lo = max(float(s_min_m), 0.0)
         s_lo = min(s_lo, s_hi)
-        # Projection on every segment, clipped to the segment and to the window.
-        u = np.einsum("ij,ij->i", p - self._points[:-1], self._seg) / self._seg_len**2
-        s_cand = self._s[:-1] + np.clip(u, 0.0, 1.0) * self._seg_len
-        s_cand = np.clip(s_cand, np.maximum(self._s[:-1], s_lo), np.minimum(self._s[1:], s_hi))
-        valid = (self._s[1:] >= s_lo) & (self._s[:-1] <= s_hi)
-        u_c = (s_cand - self._s[:-1]) / self._seg_len
-        pts = self._points[:-1] + u_c[:, None] * self._seg
-        d = np.linalg.norm(pts - p, axis=1)
-        d = np.where(valid, d, np.inf)
-        k = int(np.argmin(d))
-        return float(s_cand[k]), pts[k].copy(), float(d[k])
+        s = self._s_list
+        n = len(self._len)
+        best: tuple[float, float, float, float] | None = None
+        # Segments k with s[k + 1] >= s_lo and s[k] <= s_hi, in order.
+        for k in range(bisect_left(s, s_lo, 1) - 1, n):
+            if s[k] > s_hi:
+                break
+            cand = self._candidate(k, px, py, s_lo, s_hi)
+            d = cand[3]
+            if d != d:  # NaN: argmin takes the first one
+                return cand
+            if best is None or d < best[3]:
+                best = cand
+        if best is None or best[3] == math.inf:
+            cand = self._candidate(0, px, py, s_lo, s_hi)
+            valid = s[1] >= s_lo and s[0] <= s_hi
+            return cand if valid else (cand[0], cand[1], cand[2], math.inf)
+        return best
+
+    def _candidate(self, k: int, px: float, py: float, s_lo: float, s_hi: float) -> tuple[float, float, float, float]:
+        """Segment ``k``'s projection of (px, py), clipped to it and to [s_lo, s_hi]: (s, x, y, distance)."""
+        x0, y0, sx, sy, seg_len = self._x0[k], self._y0[k], self._sx[k], self._sy[k], self._len[k]
+        s0, s1 = self._s_list[k], self._s_list[k + 1]
+        u = ((px - x0) * sx + (py - y0) * sy) / self._len_sq[k]
+        s_c = s0 + min(max(u, 0.0), 1.0) * seg_len
+        s_c = min(max(s_c, max(s0, s_lo)), min(s1, s_hi))
+        u_c = (s_c - s0) / seg_len
+        qx, qy = x0 + u_c * sx, y0 + u_c * sy
+        dx, dy = qx - px, qy - py
+        return s_c, qx, qy, math.sqrt(dx * dx + dy * dy)
 
     def progress_of(self, p_xy_m: np.ndarray) -> float:
         """Arc length of the closest path point to ``p_xy_m`` [m] (global search)."""
@@ -193,25 +240,31 @@ class PathTracker:
         self.window_m = max(float(window_m), 2.0 * self.tolerance_m)
         self.s_m = 0.0
         self.visited = 1  # the start point counts once tracking begins there
-        self._vertex_s = path.point_s_m
+        self._vertex_s = path.point_s_m.tolist()
         self.done = False
 
     def update(self, p_xy_m: np.ndarray) -> float:
         """Advance with a new position; return the progress [m]."""
-        s, _, _ = self.path.closest(p_xy_m, self.s_m, self.s_m + self.window_m)
+        px, py = np.asarray(p_xy_m, dtype=float).reshape(-1)[:2].tolist()
+        return self.update_xy(px, py)
+
+    def update_xy(self, px: float, py: float) -> float:
+        """:meth:`update` with the position as floats [m]."""
+        s = self.path.closest_xy(px, py, self.s_m, self.s_m + self.window_m)[0]
         self.s_m = max(self.s_m, s)
         n = len(self._vertex_s)
         while self.visited < n and self.s_m >= self._vertex_s[self.visited] - self.tolerance_m:
             self.visited += 1
         if self.visited == n:
-            end = self.path.end_xy_m
-            if np.linalg.norm(np.asarray(p_xy_m, dtype=float).reshape(-1)[:2] - end) <= self.tolerance_m:
+            # np.linalg.norm of the 2-vector (its dot product, as numpy evaluates it).
+            d = np.array([px - self.path._end_x, py - self.path._end_y])
+            if math.sqrt(d.dot(d)) <= self.tolerance_m:
                 self.done = True
         return self.s_m
 
     @property
     def remaining_m(self) -> float:
-        return self.path.length_m - self.s_m
+        return self.path._length - self.s_m
 
 
 def read_waypoints_mm(path: str | Path) -> np.ndarray:

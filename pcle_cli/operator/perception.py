@@ -11,6 +11,7 @@ Every impression reaches the operator ``reaction_delay_s`` after it happened
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Generic, TypeVar
@@ -108,8 +109,12 @@ class Perception:
         self._impression = (0.0, 0.0, False)
         self._mask: np.ndarray | None = None
         sd = cfg.position_noise_um * 1e-6
-        self._pos_err = sd * rng.standard_normal(2)
+        #: Current microscope position error (x, y) [m].
+        self._pos_err: tuple[float, float] = tuple((sd * rng.standard_normal(2)).tolist())
         self._last_t: float | None = None
+        #: The last Ornstein-Uhlenbeck step: (dt, decay a, innovation scale sd sqrt(1 - a^2)).
+        #: The control rate is fixed, so the decay is computed once, not every tick.
+        self._ou_step: tuple[float, float, float] | None = None
 
     @property
     def delay_s(self) -> float:
@@ -142,25 +147,36 @@ class Perception:
             The probe tip position visible through the microscope (base frame) [m].
         """
         cfg = self.cfg
+        t_s = float(t_s)
         if frame is None:
             self._impression = (0.0, 0.0, False)
             self._frame_key = None
         elif frame_t_s != self._frame_key:
             self._frame_key = frame_t_s
-            cr = float(frame_cr) if np.isfinite(frame_cr) else 0.0
+            cr = float(frame_cr) if math.isfinite(frame_cr) else 0.0
             sharp = cr + cfg.perception_noise * self._rng.standard_normal()
             bright = self._brightness(frame) + cfg.brightness_noise * self._rng.standard_normal()
-            self._impression = (float(np.clip(sharp, 0.0, 1.0)), float(np.clip(bright, 0.0, 1.0)), True)
-        tip = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2]
-        if self._last_t is not None and t_s > self._last_t:
+            # min(max(.)) is np.clip on a scalar (NaN and -0.0 included).
+            self._impression = (float(min(max(sharp, 0.0), 1.0)), float(min(max(bright, 0.0), 1.0)), True)
+        tx, ty = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2].tolist()
+        last_t = self._last_t
+        if last_t is not None and t_s > last_t:
             # Exact Ornstein-Uhlenbeck update: stationary SD position_noise_um.
-            a = float(np.exp(-(t_s - self._last_t) / POSITION_NOISE_TAU_S))
-            sd = cfg.position_noise_um * 1e-6
-            self._pos_err = a * self._pos_err + sd * np.sqrt(1 - a * a) * self._rng.standard_normal(2)
-        self._last_t = float(t_s)
-        tip_seen = tip + self._pos_err
+            dt = t_s - last_t
+            step = self._ou_step
+            if step is None or step[0] != dt:
+                a = float(np.exp(-dt / POSITION_NOISE_TAU_S))
+                sd = cfg.position_noise_um * 1e-6
+                step = self._ou_step = (dt, a, float(sd * np.sqrt(1 - a * a)))
+            _, a, k = step
+            n0, n1 = self._rng.standard_normal(2).tolist()
+            e0, e1 = self._pos_err
+            self._pos_err = (a * e0 + k * n0, a * e1 + k * n1)
+        self._last_t = t_s
+        e0, e1 = self._pos_err
+        tip_seen = np.array([tx + e0, ty + e1])
         sharp, bright, has = self._impression
-        self._line.push(t_s, Percept(float(t_s), sharp, bright, tip_seen, has))
+        self._line.push(t_s, Percept(t_s, sharp, bright, tip_seen, has))
 
     def percept(self, t_s: float) -> Percept | None:
         """What the operator perceives at ``t_s``: the scene as of ``t_s - reaction_delay_s``."""

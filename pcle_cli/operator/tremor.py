@@ -25,7 +25,8 @@ from pcle_cli.profile import OperatorConfig
 MODULATION_DEPTH = 0.5
 #: Range of the modulation frequencies [Hz].
 MODULATION_HZ = (0.1, 0.5)
-_TWO_PI = 2 * np.pi
+#: Number of future samples :meth:`Tremor.sample` evaluates at once once it sees a regular clock.
+PREFETCH_SAMPLES = 64
 
 
 class Tremor:
@@ -66,34 +67,10 @@ class Tremor:
         self._dm = self._a * MODULATION_DEPTH * 2 * np.pi * self._fm
         self._wd = 2 * np.pi * self._fd
         self._adw = self._ad * 2 * np.pi * self._fd
-        self._init_sample_buffers(n_tremor, n_drift)
-
-    def _init_sample_buffers(self, n_tremor: int, n_drift: int) -> None:
-        """Flat rates/phases and preallocated buffers for :meth:`sample` (one time per call).
-
-        All angles (carriers, modulations, drift) sit in one flat array, so one multiply-add,
-        one ``sin`` and one ``cos`` serve them all; numpy's ``sin``/``cos`` are elementwise,
-        so each value is the one ``_parts`` computes. The per-row products of each part are
-        written into one (2, 3, n) buffer and summed along the last axis in one reduction,
-        the same per-row summation as ``_parts``' separate sums.
-        """
-        nt, nd = 3 * n_tremor, 3 * n_drift
-        self._w_all = np.concatenate([self._w.ravel(), self._wm.ravel(), self._wd.ravel()])
-        self._ph_all = np.concatenate([self._ph.ravel(), self._phm.ravel(), self._phd.ravel()])
-        self._arg_buf = np.empty_like(self._w_all)
-        self._sin_buf = np.empty_like(self._w_all)
-        self._cos_buf = np.empty_like(self._w_all)
-        shape_t, shape_d = (3, n_tremor), (3, n_drift)
-        self._sin_arg = self._sin_buf[:nt].reshape(shape_t)
-        self._cos_arg = self._cos_buf[:nt].reshape(shape_t)
-        self._sin_marg = self._sin_buf[nt:2 * nt].reshape(shape_t)
-        self._cos_marg = self._cos_buf[nt:2 * nt].reshape(shape_t)
-        self._sin_argd = self._sin_buf[2 * nt:].reshape(shape_d)
-        self._cos_argd = self._cos_buf[2 * nt:].reshape(shape_d)
-        self._env_buf = np.empty(shape_t)
-        self._tmp_buf = np.empty(shape_t)
-        self._prod_t = np.empty((2,) + shape_t)  # env sin(arg) | its time derivative
-        self._prod_d = np.empty((2,) + shape_d)  # ad sin(argd) | its time derivative
+        # Samples evaluated ahead of time for a regular clock (see sample): time -> row.
+        self._ahead: dict[float, int] = {}
+        self._ahead_disp = self._ahead_vel = np.zeros((0, 3))
+        self._last_t: float | None = None
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = t[..., None, None]
@@ -130,35 +107,36 @@ class Tremor:
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Displacement and velocity at one time, in one evaluation.
 
-        Bit-identical to ``tr + dr, tr_v + dr_v`` of :meth:`_parts` (each step below is the
-        same elementwise operation in the same order), with far fewer numpy calls.
+        The realisation is a fixed function of time, so when the calls follow a regular clock
+        ``t = k / rate`` (the control loop's), the next ``PREFETCH_SAMPLES`` ticks are
+        evaluated in one vectorised call and served from there; a time is served only if it
+        is exactly one of those (each value is bit-identical to a single evaluation).
         """
         t = float(t_s)
-        mul, add = np.multiply, np.add
-        arg = mul(self._w_all, t, out=self._arg_buf)
-        add(arg, self._ph_all, out=arg)  # all of w t + phase
-        np.sin(arg, out=self._sin_buf)
-        np.cos(arg, out=self._cos_buf)
-        sin_arg = self._sin_arg
-        # env = a (1 + m sin(marg))
-        env = mul(self._sin_marg, MODULATION_DEPTH, out=self._env_buf)
-        add(env, 1.0, out=env)
-        mul(env, self._a, out=env)
-        prod_t = self._prod_t
-        mul(env, sin_arg, out=prod_t[0])
-        # denv sin(arg) + env 2 pi f cos(arg); env * 2 * pi == env * (2 pi) exactly (power of 2).
-        tmp = mul(env, _TWO_PI, out=self._tmp_buf)
-        mul(tmp, self._f, out=tmp)
-        mul(tmp, self._cos_arg, out=tmp)
-        vel = mul(self._dm, self._cos_marg, out=prod_t[1])
-        mul(vel, sin_arg, out=vel)
-        add(vel, tmp, out=vel)
-        prod_d = self._prod_d
-        mul(self._ad, self._sin_argd, out=prod_d[0])
-        mul(self._adw, self._cos_argd, out=prod_d[1])
-        total = prod_t.sum(axis=-1)
-        total += prod_d.sum(axis=-1)
-        return total[0], total[1]
+        row = self._ahead.pop(t, None)
+        if row is None:
+            tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
+            disp, vel = tr + dr, tr_v + dr_v
+            self._prefetch(t)
+        else:
+            disp, vel = self._ahead_disp[row].copy(), self._ahead_vel[row].copy()
+        self._last_t = t
+        return disp, vel
+
+    def _prefetch(self, t: float) -> None:
+        """Evaluate the ticks after ``t`` if ``t`` and the previous call are ticks ``k``, ``k - 1``
+        of a clock ``k / rate`` with an integer rate."""
+        last = self._last_t
+        if last is None or not t > last:
+            return
+        rate = round(1.0 / (t - last))
+        k = round(t * rate)
+        if rate < 1 or k / rate != t or (k - 1) / rate != last:
+            return
+        times = np.arange(k + 1, k + 1 + PREFETCH_SAMPLES) / rate  # as k / rate, correctly rounded
+        tr, tr_v, dr, dr_v = self._parts(times)
+        self._ahead_disp, self._ahead_vel = tr + dr, tr_v + dr_v
+        self._ahead = {ti: i for i, ti in enumerate(times.tolist())}
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
         """Times and displacements (T, 3) on a fixed grid ``k / rate_hz`` over ``duration_s``."""

@@ -29,6 +29,8 @@ BRIGHTNESS_STRIDE = 8
 #: Correlation time of the microscope position error [s]: vision integrates position over
 #: ~0.1 s, so the error is a slowly wandering offset, not white noise at the control rate.
 POSITION_NOISE_TAU_S = 0.1
+#: Most distinct time steps whose Ornstein-Uhlenbeck factors are kept.
+OU_STEPS_KEPT = 256
 
 
 class DelayLine(Generic[T]):
@@ -108,13 +110,18 @@ class Perception:
         self._frame_key: float | None = None
         self._impression = (0.0, 0.0, False)
         self._mask: np.ndarray | None = None
+        # Flat pixel indices of the central field for frames of _field_shape (see _brightness).
+        self._field_shape: tuple[int, ...] | None = None
+        self._field_index = np.zeros(0, dtype=np.intp)
+        self._field_count = np.intp(0)
         sd = cfg.position_noise_um * 1e-6
         #: Current microscope position error (x, y) [m].
         self._pos_err: tuple[float, float] = tuple((sd * rng.standard_normal(2)).tolist())
         self._last_t: float | None = None
-        #: The last Ornstein-Uhlenbeck step: (dt, decay a, innovation scale sd sqrt(1 - a^2)).
-        #: The control rate is fixed, so the decay is computed once, not every tick.
-        self._ou_step: tuple[float, float, float] | None = None
+        #: Ornstein-Uhlenbeck step factors by time step: dt -> (decay a, innovation scale
+        #: sd sqrt(1 - a^2)). At a fixed control rate the steps k/rate - (k-1)/rate take only
+        #: a few distinct values (rounding), so the exponential is computed once per value.
+        self._ou_steps: dict[float, tuple[float, float]] = {}
 
     @property
     def delay_s(self) -> float:
@@ -126,13 +133,33 @@ class Perception:
 
     def _brightness(self, frame: np.ndarray) -> float:
         # A brightness impression needs no full resolution: every 8th pixel of the central field.
+        frame = np.asarray(frame)
+        if frame.ndim != 2 or frame.dtype.kind != "f" or frame.dtype.itemsize < 4:
+            return self._brightness_reference(frame)
+        if self._field_shape != frame.shape:
+            sub_shape = frame[::BRIGHTNESS_STRIDE, ::BRIGHTNESS_STRIDE].shape
+            rows, cols = np.nonzero(self._field_mask(sub_shape))
+            self._field_index = (rows * BRIGHTNESS_STRIDE) * frame.shape[1] + cols * BRIGHTNESS_STRIDE
+            self._field_count = np.intp(len(rows))
+            self._field_shape = frame.shape
+        # np.mean(sub[mask]) step by step: the field's pixels in the same (row-major) order,
+        # the same pairwise sum, then the mean's division and cast back to the frame's type.
+        total = np.add.reduce(np.take(frame, self._field_index))
+        return float(total.dtype.type(total / self._field_count))
+
+    def _brightness_reference(self, frame: np.ndarray) -> float:
+        """The brightness impression as written: the mean of the strided central field."""
         sub = np.asarray(frame)[::BRIGHTNESS_STRIDE, ::BRIGHTNESS_STRIDE]
-        if self._mask is None or self._mask.shape != sub.shape:
-            h, w = sub.shape[:2]
+        return float(np.mean(sub[self._field_mask(sub.shape)]))
+
+    def _field_mask(self, sub_shape: tuple[int, ...]) -> np.ndarray:
+        """Central disc of radius ``BRIGHTNESS_FIELD`` x short side of the strided frame."""
+        if self._mask is None or self._mask.shape != sub_shape[:2]:
+            h, w = sub_shape[:2]
             yy, xx = np.ogrid[:h, :w]
             r = BRIGHTNESS_FIELD * min(h, w)
             self._mask = (yy - (h - 1) / 2) ** 2 + (xx - (w - 1) / 2) ** 2 <= r * r
-        return float(np.mean(sub[self._mask]))
+        return self._mask
 
     def see(self, t_s: float, frame: np.ndarray | None, frame_t_s: float, frame_cr: float, tip_p_m: np.ndarray) -> None:
         """Look at the screen and through the microscope at time ``t_s``.
@@ -163,12 +190,15 @@ class Perception:
         if last_t is not None and t_s > last_t:
             # Exact Ornstein-Uhlenbeck update: stationary SD position_noise_um.
             dt = t_s - last_t
-            step = self._ou_step
-            if step is None or step[0] != dt:
+            step = self._ou_steps.get(dt)
+            if step is None:
                 a = float(np.exp(-dt / POSITION_NOISE_TAU_S))
                 sd = cfg.position_noise_um * 1e-6
-                step = self._ou_step = (dt, a, float(sd * np.sqrt(1 - a * a)))
-            _, a, k = step
+                step = (a, float(sd * np.sqrt(1 - a * a)))
+                if len(self._ou_steps) >= OU_STEPS_KEPT:
+                    self._ou_steps.clear()  # an irregular clock: keep the memory bounded
+                self._ou_steps[dt] = step
+            a, k = step
             n0, n1 = self._rng.standard_normal(2).tolist()
             e0, e1 = self._pos_err
             self._pos_err = (a * e0 + k * n0, a * e1 + k * n1)

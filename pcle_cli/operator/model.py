@@ -153,8 +153,9 @@ class Operator:
 
     def step(self, t_s: float, frame: np.ndarray | None, frame_t_s: float, frame_cr: float, tip_p_m: np.ndarray) -> HandIntent:
         """:meth:`see` then :meth:`act` on the delayed percept."""
-        self.see(t_s, frame, frame_t_s, frame_cr, tip_p_m)
-        return self.act(t_s, self.perception.percept(t_s))
+        perception = self.perception
+        perception.see(t_s, frame, frame_t_s, frame_cr, tip_p_m)
+        return self.act(t_s, perception.percept(t_s))
 
     def familiarise(self, in_focus_frame: np.ndarray) -> None:
         """Learn how bright an in-focus image looks (the paper's ~10 min familiarisation, §V).
@@ -222,7 +223,8 @@ class Operator:
             d = self._start_xy_m - p
             dist = _norm2(d)
             if dist > self.tolerance_m:
-                return self._velocity_towards(d, dist, speed)
+                dx, dy = d.tolist()
+                return self._velocity_towards(dx, dy, dist, speed)
             self.phase = "track"
         px, py = p.tolist()
         tracker = self.tracker
@@ -232,17 +234,17 @@ class Operator:
             return np.zeros(3)
         lookahead = cfg.lookahead_mm * 1e-3
         tx, ty = self.path.point_at_xy(tracker.s_m + lookahead)
-        d = np.array([tx - px, ty - py])
-        dist = _norm2(d)
+        dx, dy = tx - px, ty - py
+        dist = _norm2(np.array([dx, dy]))
         if tracker.remaining_m < lookahead:
             # Arriving: slow down in proportion to the distance left, never below a crawl.
             speed *= max(dist / lookahead, 0.2)
-        return self._velocity_towards(d, dist, speed)
+        return self._velocity_towards(dx, dy, dist, speed)
 
     @staticmethod
-    def _velocity_towards(d_xy: np.ndarray, dist: float, speed: float) -> np.ndarray:
+    def _velocity_towards(dx: float, dy: float, dist: float, speed: float) -> np.ndarray:
+        """Lateral velocity of magnitude ``speed`` along (dx, dy) of length ``dist`` (zero if ~0)."""
         if dist > 1e-9:
-            dx, dy = d_xy.tolist()
             return np.array([dx / dist * speed, dy / dist * speed, 0.0])
         return np.zeros(3)
 

@@ -185,7 +185,10 @@ class Perception:
             bright = self._brightness(frame) + cfg.brightness_noise * self._rng.standard_normal()
             # min(max(.)) is np.clip on a scalar (NaN and -0.0 included).
             self._impression = (float(min(max(sharp, 0.0), 1.0)), float(min(max(bright, 0.0), 1.0)), True)
-        tx, ty = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2].tolist()
+        if type(tip_p_m) is np.ndarray and tip_p_m.ndim == 1 and tip_p_m.dtype == np.float64:
+            tx, ty = tip_p_m.tolist()[:2]  # the common case, without the conversions
+        else:
+            tx, ty = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2].tolist()
         last_t = self._last_t
         if last_t is not None and t_s > last_t:
             # Exact Ornstein-Uhlenbeck update: stationary SD position_noise_um.

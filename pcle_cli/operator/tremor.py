@@ -67,9 +67,8 @@ class Tremor:
         self._dm = self._a * MODULATION_DEPTH * 2 * np.pi * self._fm
         self._wd = 2 * np.pi * self._fd
         self._adw = self._ad * 2 * np.pi * self._fd
-        # Samples evaluated ahead of time for a regular clock (see sample): time -> row.
-        self._ahead: dict[float, int] = {}
-        self._ahead_disp = self._ahead_vel = np.zeros((0, 3))
+        # Samples evaluated ahead of time for a regular clock (see sample): time -> (disp, vel).
+        self._ahead: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._last_t: float | None = None
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -113,15 +112,13 @@ class Tremor:
         is exactly one of those (each value is bit-identical to a single evaluation).
         """
         t = float(t_s)
-        row = self._ahead.pop(t, None)
-        if row is None:
+        ahead = self._ahead.pop(t, None)
+        if ahead is None:
             tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
-            disp, vel = tr + dr, tr_v + dr_v
+            ahead = tr + dr, tr_v + dr_v
             self._prefetch(t)
-        else:
-            disp, vel = self._ahead_disp[row].copy(), self._ahead_vel[row].copy()
         self._last_t = t
-        return disp, vel
+        return ahead
 
     def _prefetch(self, t: float) -> None:
         """Evaluate the ticks after ``t`` if ``t`` and the previous call are ticks ``k``, ``k - 1``
@@ -135,8 +132,8 @@ class Tremor:
             return
         times = np.arange(k + 1, k + 1 + PREFETCH_SAMPLES) / rate  # as k / rate, correctly rounded
         tr, tr_v, dr, dr_v = self._parts(times)
-        self._ahead_disp, self._ahead_vel = tr + dr, tr_v + dr_v
-        self._ahead = {ti: i for i, ti in enumerate(times.tolist())}
+        # One fresh (3,) array per sample, as a single evaluation returns; each is served once.
+        self._ahead = dict(zip(times.tolist(), zip(map(np.array, tr + dr), map(np.array, tr_v + dr_v))))
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
         """Times and displacements (T, 3) on a fixed grid ``k / rate_hz`` over ``duration_s``."""

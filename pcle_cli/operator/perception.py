@@ -31,6 +31,8 @@ BRIGHTNESS_STRIDE = 8
 POSITION_NOISE_TAU_S = 0.1
 #: Most distinct time steps whose Ornstein-Uhlenbeck factors are kept.
 OU_STEPS_KEPT = 256
+#: Standard normal draws taken from the perception generator at a time.
+NORMAL_BLOCK = 1024
 
 
 class DelayLine(Generic[T]):
@@ -65,6 +67,30 @@ class DelayLine(Generic[T]):
 
     def __len__(self) -> int:
         return len(self._buf)
+
+
+class NormalDraws:
+    """The standard normal draws of one generator, taken from it ``block`` at a time.
+
+    ``rng.standard_normal(n)`` gives the same sequence as ``n`` single draws, so
+    :meth:`next` returns exactly what ``rng.standard_normal()`` would, call for call, while
+    the generator is used only through this object.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = NORMAL_BLOCK) -> None:
+        self._rng = rng
+        self._block = int(block)
+        self._buf: list[float] = []
+        self._i = 0
+
+    def next(self) -> float:
+        """The next draw."""
+        i = self._i
+        if i == len(self._buf):
+            self._buf = self._rng.standard_normal(self._block).tolist()
+            i = 0
+        self._i = i + 1
+        return self._buf[i]
 
 
 @dataclass(frozen=True)
@@ -105,7 +131,7 @@ class Perception:
 
     def __init__(self, cfg: OperatorConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
-        self._rng = rng
+        self._normal = NormalDraws(rng)  # the only use of rng (noise draws, in call order)
         self._line: DelayLine[Percept] = DelayLine(cfg.reaction_delay_s)
         self._frame_key: float | None = None
         self._impression = (0.0, 0.0, False)
@@ -116,7 +142,8 @@ class Perception:
         self._field_count = np.intp(0)
         sd = cfg.position_noise_um * 1e-6
         #: Current microscope position error (x, y) [m].
-        self._pos_err: tuple[float, float] = tuple((sd * rng.standard_normal(2)).tolist())
+        normal = self._normal.next
+        self._pos_err: tuple[float, float] = (sd * normal(), sd * normal())
         self._last_t: float | None = None
         #: Ornstein-Uhlenbeck step factors by time step: dt -> (decay a, innovation scale
         #: sd sqrt(1 - a^2)). At a fixed control rate the steps k/rate - (k-1)/rate take only
@@ -181,8 +208,8 @@ class Perception:
         elif frame_t_s != self._frame_key:
             self._frame_key = frame_t_s
             cr = float(frame_cr) if math.isfinite(frame_cr) else 0.0
-            sharp = cr + cfg.perception_noise * self._rng.standard_normal()
-            bright = self._brightness(frame) + cfg.brightness_noise * self._rng.standard_normal()
+            sharp = cr + cfg.perception_noise * self._normal.next()
+            bright = self._brightness(frame) + cfg.brightness_noise * self._normal.next()
             # min(max(.)) is np.clip on a scalar (NaN and -0.0 included).
             self._impression = (float(min(max(sharp, 0.0), 1.0)), float(min(max(bright, 0.0), 1.0)), True)
         if type(tip_p_m) is np.ndarray and tip_p_m.ndim == 1 and tip_p_m.dtype == np.float64:
@@ -202,7 +229,8 @@ class Perception:
                     self._ou_steps.clear()  # an irregular clock: keep the memory bounded
                 self._ou_steps[dt] = step
             a, k = step
-            n0, n1 = self._rng.standard_normal(2).tolist()
+            normal = self._normal.next
+            n0, n1 = normal(), normal()
             e0, e1 = self._pos_err
             self._pos_err = (a * e0 + k * n0, a * e1 + k * n1)
         self._last_t = t_s

@@ -114,26 +114,33 @@ class Tremor:
         t = float(t_s)
         ahead = self._ahead.pop(t, None)
         if ahead is None:
-            tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
-            ahead = tr + dr, tr_v + dr_v
-            self._prefetch(t)
+            ahead = self._evaluate_from(t)
         self._last_t = t
         return ahead
 
-    def _prefetch(self, t: float) -> None:
-        """Evaluate the ticks after ``t`` if ``t`` and the previous call are ticks ``k``, ``k - 1``
-        of a clock ``k / rate`` with an integer rate."""
+    def _evaluate_from(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The sample at ``t``; on a regular clock, the next ticks' samples too (kept ahead)."""
+        times = self._clock_ticks_from(t)
+        if times is None:
+            tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
+            return tr + dr, tr_v + dr_v
+        tr, tr_v, dr, dr_v = self._parts(times)
+        # One fresh (3,) array per sample, as a single evaluation returns; each is served once.
+        samples = list(zip(map(np.array, tr + dr), map(np.array, tr_v + dr_v)))
+        self._ahead = dict(zip(times.tolist()[1:], samples[1:]))
+        return samples[0]
+
+    def _clock_ticks_from(self, t: float) -> np.ndarray | None:
+        """``PREFETCH_SAMPLES`` ticks ``k / rate``, ``(k + 1) / rate``, ... if ``t`` and the previous
+        call are ticks ``k`` and ``k - 1`` of a clock with an integer rate, else ``None``."""
         last = self._last_t
-        if last is None or not t > last:
-            return
+        if last is None or not t - last > 1e-9:
+            return None
         rate = round(1.0 / (t - last))
         k = round(t * rate)
         if rate < 1 or k / rate != t or (k - 1) / rate != last:
-            return
-        times = np.arange(k + 1, k + 1 + PREFETCH_SAMPLES) / rate  # as k / rate, correctly rounded
-        tr, tr_v, dr, dr_v = self._parts(times)
-        # One fresh (3,) array per sample, as a single evaluation returns; each is served once.
-        self._ahead = dict(zip(times.tolist(), zip(map(np.array, tr + dr), map(np.array, tr_v + dr_v))))
+            return None
+        return np.arange(k, k + PREFETCH_SAMPLES) / rate  # each as k / rate, correctly rounded
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
         """Times and displacements (T, 3) on a fixed grid ``k / rate_hz`` over ``duration_s``."""

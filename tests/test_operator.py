@@ -257,3 +257,50 @@ def test_familiarised_operator_handles_a_dim_imager(monkeypatch) -> None:
     _, log = simulate(OperatorConfig(), TaskPath.triangle(np.zeros(2), 3e-3), d0_um=0.0, duration_s=25.0, tremor=False)
     tail = np.array([row[1] for row in log[-1600:]])
     assert abs(tail.mean() - 690.0) < 60.0 and tail.std() < 60.0
+
+
+def test_normal_draws_are_the_generators_sequence() -> None:
+    from pcle_cli.operator.perception import NormalDraws
+
+    one_by_one = np.random.default_rng(3)
+    draws = NormalDraws(np.random.default_rng(3), block=7)
+    for _ in range(50):
+        assert draws.next() == one_by_one.standard_normal()
+    pair = one_by_one.standard_normal(2).tolist()
+    assert [draws.next(), draws.next()] == pair
+
+
+def test_brightness_is_bitwise_the_mean_of_the_central_field() -> None:
+    from pcle_cli.operator.perception import BRIGHTNESS_FIELD, BRIGHTNESS_STRIDE
+
+    per = Perception(OperatorConfig(), np.random.default_rng(0))
+    rng = np.random.default_rng(4)
+    for shape in [(181, 181), (100, 37), (8, 8), (181, 181, 3)]:
+        for dtype in (np.float32, np.float64, np.uint8):
+            frame = (rng.random(shape) * (255 if dtype == np.uint8 else 1)).astype(dtype)
+            for f in (frame, np.asfortranarray(frame), frame[::-1]):
+                sub = f[::BRIGHTNESS_STRIDE, ::BRIGHTNESS_STRIDE]
+                h, w = sub.shape[:2]
+                yy, xx = np.ogrid[:h, :w]
+                r = BRIGHTNESS_FIELD * min(h, w)
+                expected = float(np.mean(sub[(yy - (h - 1) / 2) ** 2 + (xx - (w - 1) / 2) ** 2 <= r * r]))
+                assert per.brightness_of(f) == expected
+
+
+def test_position_error_is_the_exact_ornstein_uhlenbeck_update() -> None:
+    """Cached decay factors and float arithmetic give exactly the straightforward update."""
+    from pcle_cli.operator.perception import POSITION_NOISE_TAU_S
+
+    cfg = OperatorConfig(position_noise_um=20.0)
+    per = Perception(cfg, np.random.default_rng(9))
+    rng = np.random.default_rng(9)
+    sd = cfg.position_noise_um * 1e-6
+    err = sd * rng.standard_normal(2)
+    times = [k / 200 for k in range(600)] + [3.01, 3.0105, 3.5]
+    tip = np.array([1e-3, -2e-3, 5e-3])
+    for i, t in enumerate(times):
+        per.see(t, None, 0.0, 0.0, tip)
+        if i:
+            a = float(np.exp(-(t - times[i - 1]) / POSITION_NOISE_TAU_S))
+            err = a * err + sd * np.sqrt(1 - a * a) * rng.standard_normal(2)
+        assert per._line._buf[-1][1].tip_xy_m.tobytes() == (tip[:2] + err).tobytes()

@@ -115,3 +115,45 @@ def test_bad_waypoint_files(tmp_path, name: str, text: str | None, needle: str) 
         f.write_text(text)
     with pytest.raises(PcleInputError, match=needle):
         TaskPath.from_file(f, POLE)
+
+
+def _closest_reference(path: TaskPath, p_xy_m, s_min_m: float = 0.0, s_max_m: float | None = None):
+    """The straightforward array formula of TaskPath.closest (projection on every segment, argmin)."""
+    pts, s = path.points, path.point_s_m
+    seg = np.diff(pts, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    p = np.asarray(p_xy_m, dtype=float).reshape(-1)[:2]
+    s_hi = path.length_m if s_max_m is None else min(float(s_max_m), path.length_m)
+    s_lo = min(max(float(s_min_m), 0.0), s_hi)
+    u = np.einsum("ij,ij->i", p - pts[:-1], seg) / seg_len**2
+    s_cand = s[:-1] + np.clip(u, 0.0, 1.0) * seg_len
+    s_cand = np.clip(s_cand, np.maximum(s[:-1], s_lo), np.minimum(s[1:], s_hi))
+    valid = (s[1:] >= s_lo) & (s[:-1] <= s_hi)
+    q = pts[:-1] + ((s_cand - s[:-1]) / seg_len)[:, None] * seg
+    d = np.where(valid, np.linalg.norm(q - p, axis=1), np.inf)
+    k = int(np.argmin(d))
+    return float(s_cand[k]), q[k], float(d[k])
+
+
+def test_closest_and_point_at_bitwise_equal_to_array_formulas() -> None:
+    """The float fast paths give exactly (bit for bit) what the array formulas give."""
+    rng = np.random.default_rng(7)
+    paths = [TaskPath.triangle(POLE, 3e-3), TaskPath.triangle(POLE, 0.4e-3, 0.3),
+             TaskPath(POLE + rng.uniform(-3e-3, 3e-3, (7, 2)), closed=False),
+             TaskPath(POLE + rng.uniform(-3e-3, 3e-3, (5, 2)), closed=True)]
+    for path in paths:
+        length = path.length_m
+        for j in range(400):
+            s = float(rng.uniform(-0.1, 1.1) * length) if j % 7 else float(path.point_s_m[j % len(path.point_s_m)])
+            k = min(int(np.searchsorted(path.point_s_m, min(max(s, 0.0), length), side="right")) - 1, len(path.points) - 2)
+            seg = path.points[k + 1] - path.points[k]
+            seg_len = np.linalg.norm(np.diff(path.points, axis=0), axis=1)[k]  # as the path computes it
+            u = (min(max(s, 0.0), length) - path.point_s_m[k]) / seg_len
+            assert path.point_at(s).tobytes() == (path.points[k] + u * seg).tobytes()
+            p = path.point_at(rng.uniform(0, length)) + rng.standard_normal(2) * 10 ** rng.uniform(-7, -3)
+            lo = float(rng.uniform(-0.2, 1.2) * length)
+            hi = None if j % 5 == 0 else lo + float(rng.uniform(-1e-4, 2e-3))  # includes empty windows
+            for args in ((p, lo, hi), (p,)):
+                s_r, q_r, d_r = _closest_reference(path, *args)
+                s_f, q_f, d_f = path.closest(*args)
+                assert (s_f, q_f.tobytes(), d_f) == (s_r, q_r.tobytes(), d_r)

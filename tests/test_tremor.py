@@ -71,3 +71,28 @@ def test_zero_amplitude_is_still() -> None:
     assert tr.tremor_m(1.0).shape == (3,)
     with pytest.raises(Exception):
         OperatorConfig(tremor_band_hz=(12.0, 8.0))
+
+
+def _single(tr: Tremor, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """One direct evaluation at ``t`` (no samples served ahead)."""
+    a, av, b, bv = tr._parts(np.asarray(float(t)))
+    return a + b, av + bv
+
+
+def test_sample_on_a_clock_is_bitwise_a_single_evaluation() -> None:
+    """Samples served from the vectorised look-ahead equal single evaluations bit for bit."""
+    tr, ref = _tremor(11), _tremor(11)
+    times = [k / 600 for k in range(0, 3000, 3)] + [k / 200 for k in range(700, 900)]  # a clock, then a jump
+    times += [0.3, 0.3, 12.345, 7.0, 1e5, 1e5 + 1e-12] + [k / 60 for k in range(50)]  # irregular and repeated
+    served = 0
+    out = []
+    for t in times:
+        served += float(t) in tr._ahead
+        d, v = tr.sample(t)
+        d_ref, v_ref = _single(ref, t)
+        assert d.tobytes() == d_ref.tobytes() and v.tobytes() == v_ref.tobytes(), t
+        out.append(d)
+    assert served > 0.9 * 1200  # the regular stretches are served ahead
+    # Every sample is its own array: changing one changes no other.
+    out[5][:] = 0.0
+    assert not np.shares_memory(out[5], out[6]) and np.any(out[6] != 0.0)

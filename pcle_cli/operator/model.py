@@ -34,7 +34,7 @@ from pcle_cli.profile import OperatorConfig
 
 #: The tissue normal as the operator assumes it from the microscope view (DESIGN §3: ~ +z).
 ASSUMED_NORMAL = np.array([0.0, 0.0, 1.0])
-_NX, _NY, _NZ = ASSUMED_NORMAL.tolist()
+_NX, _NY, _NZ = ASSUMED_NORMAL.tolist()  # its components as floats (per-tick axial velocity)
 #: Time constant of the operator's running impression of sharpness [s] (~3 frames at 60 Hz).
 SHARPNESS_TAU_S = 0.05
 #: Fall of perceived sharpness (beyond half the perception noise) that makes the operator

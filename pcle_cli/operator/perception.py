@@ -141,8 +141,8 @@ class Perception:
         self._field_index = np.zeros(0, dtype=np.intp)
         self._field_count = np.intp(0)
         sd = cfg.position_noise_um * 1e-6
-        #: Current microscope position error (x, y) [m].
         normal = self._normal.next
+        #: Current microscope position error (x, y) [m].
         self._pos_err: tuple[float, float] = (sd * normal(), sd * normal())
         self._last_t: float | None = None
         #: Ornstein-Uhlenbeck step factors by time step: dt -> (decay a, innovation scale

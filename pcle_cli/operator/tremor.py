@@ -25,7 +25,7 @@ from pcle_cli.profile import OperatorConfig
 MODULATION_DEPTH = 0.5
 #: Range of the modulation frequencies [Hz].
 MODULATION_HZ = (0.1, 0.5)
-#: Number of future samples :meth:`Tremor.sample` evaluates at once once it sees a regular clock.
+#: Number of samples :meth:`Tremor.sample` evaluates at once when it sees a regular clock.
 PREFETCH_SAMPLES = 64
 
 
@@ -140,7 +140,8 @@ class Tremor:
         k = round(t * rate)
         if rate < 1 or k / rate != t or (k - 1) / rate != last:
             return None
-        return np.arange(k, k + PREFETCH_SAMPLES) / rate  # each as k / rate, correctly rounded
+        times = np.arange(k, k + PREFETCH_SAMPLES) / rate  # each as k / rate, correctly rounded
+        return times if times[0] == t else None  # (not so for huge k: no look-ahead then)
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
         """Times and displacements (T, 3) on a fixed grid ``k / rate_hz`` over ``duration_s``."""

@@ -67,13 +67,10 @@ class TaskPath:
         # at an arc length): on a handful of segments plain float arithmetic is much cheaper
         # than numpy dispatch, and each expression below is evaluated in the same order as
         # the array formulas, so the results are bit-identical.
-        self._x0 = pts[:-1, 0].tolist()
-        self._y0 = pts[:-1, 1].tolist()
-        self._sx = seg[:, 0].tolist()
-        self._sy = seg[:, 1].tolist()
-        self._len = seg_len.tolist()
-        self._len_sq = (seg_len**2).tolist()
         self._s_list = self._s.tolist()
+        #: Per segment: (x0, y0, dx, dy, length, length^2, s_start, s_end).
+        self._segments = list(zip(pts[:-1, 0].tolist(), pts[:-1, 1].tolist(), seg[:, 0].tolist(), seg[:, 1].tolist(),
+                                  seg_len.tolist(), (seg_len**2).tolist(), self._s_list[:-1], self._s_list[1:]))
         self._length = self._s_list[-1]
         self._end_x, self._end_y = pts[-1].tolist()
 
@@ -151,9 +148,10 @@ class TaskPath:
     def point_at_xy(self, s_m: float) -> tuple[float, float]:
         """:meth:`point_at` as a tuple of floats (x, y) [m]."""
         s = min(max(float(s_m), 0.0), self._length)
-        k = min(bisect_right(self._s_list, s) - 1, len(self._len) - 1)
-        u = (s - self._s_list[k]) / self._len[k]
-        return self._x0[k] + u * self._sx[k], self._y0[k] + u * self._sy[k]
+        k = min(bisect_right(self._s_list, s) - 1, len(self._segments) - 1)
+        x0, y0, sx, sy, seg_len, _, s0, _ = self._segments[k]
+        u = (s - s0) / seg_len
+        return x0 + u * sx, y0 + u * sy
 
     def tangent_at(self, s_m: float) -> np.ndarray:
         """Unit direction of the path at arc length ``s_m``."""
@@ -183,7 +181,7 @@ class TaskPath:
         s_lo = max(float(s_min_m), 0.0)
         s_lo = min(s_lo, s_hi)
         s = self._s_list
-        n = len(self._len)
+        n = len(self._segments)
         best: tuple[float, float, float, float] | None = None
         # Segments k with s[k + 1] >= s_lo and s[k] <= s_hi, in order.
         for k in range(bisect_left(s, s_lo, 1) - 1, n):
@@ -203,9 +201,8 @@ class TaskPath:
 
     def _candidate(self, k: int, px: float, py: float, s_lo: float, s_hi: float) -> tuple[float, float, float, float]:
         """Segment ``k``'s projection of (px, py), clipped to it and to [s_lo, s_hi]: (s, x, y, distance)."""
-        x0, y0, sx, sy, seg_len = self._x0[k], self._y0[k], self._sx[k], self._sy[k], self._len[k]
-        s0, s1 = self._s_list[k], self._s_list[k + 1]
-        u = ((px - x0) * sx + (py - y0) * sy) / self._len_sq[k]
+        x0, y0, sx, sy, seg_len, seg_len_sq, s0, s1 = self._segments[k]
+        u = ((px - x0) * sx + (py - y0) * sy) / seg_len_sq
         s_c = s0 + min(max(u, 0.0), 1.0) * seg_len
         s_c = min(max(s_c, max(s0, s_lo)), min(s1, s_hi))
         u_c = (s_c - s0) / seg_len

@@ -11,6 +11,7 @@ Every impression reaches the operator ``reaction_delay_s`` after it happened
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Generic, TypeVar
@@ -28,6 +29,10 @@ BRIGHTNESS_STRIDE = 8
 #: Correlation time of the microscope position error [s]: vision integrates position over
 #: ~0.1 s, so the error is a slowly wandering offset, not white noise at the control rate.
 POSITION_NOISE_TAU_S = 0.1
+#: Most distinct time steps whose Ornstein-Uhlenbeck factors are kept.
+OU_STEPS_KEPT = 256
+#: Standard normal draws taken from the perception generator at a time.
+NORMAL_BLOCK = 1024
 
 
 class DelayLine(Generic[T]):
@@ -62,6 +67,30 @@ class DelayLine(Generic[T]):
 
     def __len__(self) -> int:
         return len(self._buf)
+
+
+class NormalDraws:
+    """The standard normal draws of one generator, taken from it ``block`` at a time.
+
+    ``rng.standard_normal(n)`` gives the same sequence as ``n`` single draws, so
+    :meth:`next` returns exactly what ``rng.standard_normal()`` would, call for call, while
+    the generator is used only through this object.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = NORMAL_BLOCK) -> None:
+        self._rng = rng
+        self._block = int(block)
+        self._buf: list[float] = []
+        self._i = 0
+
+    def next(self) -> float:
+        """The next draw."""
+        i = self._i
+        if i == len(self._buf):
+            self._buf = self._rng.standard_normal(self._block).tolist()
+            i = 0
+        self._i = i + 1
+        return self._buf[i]
 
 
 @dataclass(frozen=True)
@@ -102,14 +131,24 @@ class Perception:
 
     def __init__(self, cfg: OperatorConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
-        self._rng = rng
+        self._normal = NormalDraws(rng)  # the only use of rng (noise draws, in call order)
         self._line: DelayLine[Percept] = DelayLine(cfg.reaction_delay_s)
         self._frame_key: float | None = None
         self._impression = (0.0, 0.0, False)
         self._mask: np.ndarray | None = None
+        # Flat pixel indices of the central field for frames of _field_shape (see _brightness).
+        self._field_shape: tuple[int, ...] | None = None
+        self._field_index = np.zeros(0, dtype=np.intp)
+        self._field_count = np.intp(0)
         sd = cfg.position_noise_um * 1e-6
-        self._pos_err = sd * rng.standard_normal(2)
+        normal = self._normal.next
+        #: Current microscope position error (x, y) [m].
+        self._pos_err: tuple[float, float] = (sd * normal(), sd * normal())
         self._last_t: float | None = None
+        #: Ornstein-Uhlenbeck step factors by time step: dt -> (decay a, innovation scale
+        #: sd sqrt(1 - a^2)). At a fixed control rate the steps k/rate - (k-1)/rate take only
+        #: a few distinct values (rounding), so the exponential is computed once per value.
+        self._ou_steps: dict[float, tuple[float, float]] = {}
 
     @property
     def delay_s(self) -> float:
@@ -121,13 +160,33 @@ class Perception:
 
     def _brightness(self, frame: np.ndarray) -> float:
         # A brightness impression needs no full resolution: every 8th pixel of the central field.
+        frame = np.asarray(frame)
+        if frame.ndim != 2 or frame.dtype.kind != "f" or frame.dtype.itemsize < 4:
+            return self._brightness_reference(frame)
+        if self._field_shape != frame.shape:
+            sub_shape = frame[::BRIGHTNESS_STRIDE, ::BRIGHTNESS_STRIDE].shape
+            rows, cols = np.nonzero(self._field_mask(sub_shape))
+            self._field_index = (rows * BRIGHTNESS_STRIDE) * frame.shape[1] + cols * BRIGHTNESS_STRIDE
+            self._field_count = np.intp(len(rows))
+            self._field_shape = frame.shape
+        # np.mean(sub[mask]) step by step: the field's pixels in the same (row-major) order,
+        # the same pairwise sum, then the mean's division and cast back to the frame's type.
+        total = np.add.reduce(np.take(frame, self._field_index))
+        return float(total.dtype.type(total / self._field_count))
+
+    def _brightness_reference(self, frame: np.ndarray) -> float:
+        """The brightness impression as written: the mean of the strided central field."""
         sub = np.asarray(frame)[::BRIGHTNESS_STRIDE, ::BRIGHTNESS_STRIDE]
-        if self._mask is None or self._mask.shape != sub.shape:
-            h, w = sub.shape[:2]
+        return float(np.mean(sub[self._field_mask(sub.shape)]))
+
+    def _field_mask(self, sub_shape: tuple[int, ...]) -> np.ndarray:
+        """Central disc of radius ``BRIGHTNESS_FIELD`` x short side of the strided frame."""
+        if self._mask is None or self._mask.shape != sub_shape[:2]:
+            h, w = sub_shape[:2]
             yy, xx = np.ogrid[:h, :w]
             r = BRIGHTNESS_FIELD * min(h, w)
             self._mask = (yy - (h - 1) / 2) ** 2 + (xx - (w - 1) / 2) ** 2 <= r * r
-        return float(np.mean(sub[self._mask]))
+        return self._mask
 
     def see(self, t_s: float, frame: np.ndarray | None, frame_t_s: float, frame_cr: float, tip_p_m: np.ndarray) -> None:
         """Look at the screen and through the microscope at time ``t_s``.
@@ -142,25 +201,43 @@ class Perception:
             The probe tip position visible through the microscope (base frame) [m].
         """
         cfg = self.cfg
+        t_s = float(t_s)
         if frame is None:
             self._impression = (0.0, 0.0, False)
             self._frame_key = None
         elif frame_t_s != self._frame_key:
             self._frame_key = frame_t_s
-            cr = float(frame_cr) if np.isfinite(frame_cr) else 0.0
-            sharp = cr + cfg.perception_noise * self._rng.standard_normal()
-            bright = self._brightness(frame) + cfg.brightness_noise * self._rng.standard_normal()
-            self._impression = (float(np.clip(sharp, 0.0, 1.0)), float(np.clip(bright, 0.0, 1.0)), True)
-        tip = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2]
-        if self._last_t is not None and t_s > self._last_t:
+            cr = float(frame_cr) if math.isfinite(frame_cr) else 0.0
+            sharp = cr + cfg.perception_noise * self._normal.next()
+            bright = self._brightness(frame) + cfg.brightness_noise * self._normal.next()
+            # min(max(.)) is np.clip on a scalar (NaN and -0.0 included).
+            self._impression = (float(min(max(sharp, 0.0), 1.0)), float(min(max(bright, 0.0), 1.0)), True)
+        if type(tip_p_m) is np.ndarray and tip_p_m.ndim == 1 and tip_p_m.dtype == np.float64:
+            tx, ty = tip_p_m.tolist()[:2]  # the common case, without the conversions
+        else:
+            tx, ty = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2].tolist()
+        last_t = self._last_t
+        if last_t is not None and t_s > last_t:
             # Exact Ornstein-Uhlenbeck update: stationary SD position_noise_um.
-            a = float(np.exp(-(t_s - self._last_t) / POSITION_NOISE_TAU_S))
-            sd = cfg.position_noise_um * 1e-6
-            self._pos_err = a * self._pos_err + sd * np.sqrt(1 - a * a) * self._rng.standard_normal(2)
-        self._last_t = float(t_s)
-        tip_seen = tip + self._pos_err
+            dt = t_s - last_t
+            step = self._ou_steps.get(dt)
+            if step is None:
+                a = float(np.exp(-dt / POSITION_NOISE_TAU_S))
+                sd = cfg.position_noise_um * 1e-6
+                step = (a, float(sd * np.sqrt(1 - a * a)))
+                if len(self._ou_steps) >= OU_STEPS_KEPT:
+                    self._ou_steps.clear()  # an irregular clock: keep the memory bounded
+                self._ou_steps[dt] = step
+            a, k = step
+            normal = self._normal.next
+            n0, n1 = normal(), normal()
+            e0, e1 = self._pos_err
+            self._pos_err = (a * e0 + k * n0, a * e1 + k * n1)
+        self._last_t = t_s
+        e0, e1 = self._pos_err
+        tip_seen = np.array([tx + e0, ty + e1])
         sharp, bright, has = self._impression
-        self._line.push(t_s, Percept(float(t_s), sharp, bright, tip_seen, has))
+        self._line.push(t_s, Percept(t_s, sharp, bright, tip_seen, has))
 
     def percept(self, t_s: float) -> Percept | None:
         """What the operator perceives at ``t_s``: the scene as of ``t_s - reaction_delay_s``."""

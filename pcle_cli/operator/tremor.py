@@ -25,6 +25,8 @@ from pcle_cli.profile import OperatorConfig
 MODULATION_DEPTH = 0.5
 #: Range of the modulation frequencies [Hz].
 MODULATION_HZ = (0.1, 0.5)
+#: Number of samples :meth:`Tremor.sample` evaluates at once when it sees a regular clock.
+PREFETCH_SAMPLES = 64
 
 
 class Tremor:
@@ -65,6 +67,9 @@ class Tremor:
         self._dm = self._a * MODULATION_DEPTH * 2 * np.pi * self._fm
         self._wd = 2 * np.pi * self._fd
         self._adw = self._ad * 2 * np.pi * self._fd
+        # Samples evaluated ahead of time for a regular clock (see sample): time -> (disp, vel).
+        self._ahead: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._last_t: float | None = None
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = t[..., None, None]
@@ -99,9 +104,44 @@ class Tremor:
         return tr_v + dr_v
 
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Displacement and velocity at one time, in one evaluation."""
-        tr, tr_v, dr, dr_v = self._parts(np.asarray(float(t_s)))
-        return tr + dr, tr_v + dr_v
+        """Displacement and velocity at one time, in one evaluation.
+
+        The realisation is a fixed function of time, so when the calls follow a regular clock
+        ``t = k / rate`` (the control loop's), the next ``PREFETCH_SAMPLES`` ticks are
+        evaluated in one vectorised call and served from there; a time is served only if it
+        is exactly one of those (each value is bit-identical to a single evaluation).
+        """
+        t = float(t_s)
+        ahead = self._ahead.pop(t, None)
+        if ahead is None:
+            ahead = self._evaluate_from(t)
+        self._last_t = t
+        return ahead
+
+    def _evaluate_from(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The sample at ``t``; on a regular clock, the next ticks' samples too (kept ahead)."""
+        times = self._clock_ticks_from(t)
+        if times is None:
+            tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
+            return tr + dr, tr_v + dr_v
+        tr, tr_v, dr, dr_v = self._parts(times)
+        # One fresh (3,) array per sample, as a single evaluation returns; each is served once.
+        samples = list(zip(map(np.array, tr + dr), map(np.array, tr_v + dr_v)))
+        self._ahead = dict(zip(times.tolist()[1:], samples[1:]))
+        return samples[0]
+
+    def _clock_ticks_from(self, t: float) -> np.ndarray | None:
+        """``PREFETCH_SAMPLES`` ticks ``k / rate``, ``(k + 1) / rate``, ... if ``t`` and the previous
+        call are ticks ``k`` and ``k - 1`` of a clock with an integer rate, else ``None``."""
+        last = self._last_t
+        if last is None or not t - last > 1e-9:
+            return None
+        rate = round(1.0 / (t - last))
+        k = round(t * rate)
+        if rate < 1 or k / rate != t or (k - 1) / rate != last:
+            return None
+        times = np.arange(k, k + PREFETCH_SAMPLES) / rate  # each as k / rate, correctly rounded
+        return times if times[0] == t else None  # (not so for huge k: no look-ahead then)
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
         """Times and displacements (T, 3) on a fixed grid ``k / rate_hz`` over ``duration_s``."""

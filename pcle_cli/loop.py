@@ -245,8 +245,8 @@ class Trial:
         mtm = self.world.mtm
         mtm_p = mtm_r = mtm_v = None
         if mtm is not None:
-            mtm_p, mtm_r = mtm.tip_pose()
-            mtm_v = mtm.tip_velocity()[:3]
+            mtm_p, mtm_r, twist = mtm.tip_state()  # one joint-state read for pose and twist
+            mtm_v = twist[:3]
         # Stream times move only when a sample really arrives (an injected stall shows as an old time).
         wrench, arrived = self.injector.wrench(self.time_s, self.device.sensor_wrench())
         if arrived:

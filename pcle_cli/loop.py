@@ -6,8 +6,7 @@ when the profile is validated), and :meth:`Trial.step` advances exactly one phys
 
 Per physics tick::
 
-    if tick % imaging_every == 0:  a pCLE frame's exposure starts; the previous frame arrives
-                                   (one frame period of latency, see pcle_cli.acquisition)
+    if tick % imaging_every == 0:  acquire a pCLE frame (sim renders it, pipeline scores it)
     if tick % control_every == 0:  operator acts -> device -> sensors -> Observation
                                    -> framework.step -> velocity QP -> joint targets
     apply device torques/forces (MTM haptics, hand on MTM); world.step()
@@ -26,10 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from pcle_cli.acquisition import Exposure, Frame, make_frame_source, score
 from pcle_cli.control.qp import VelocityQP
 from pcle_cli.control.safety import SafetyLimits, SafetyMonitor
 from pcle_cli.faults import FaultInjector, FaultTracker, parse_faults
+from pcle_cli.focus.cr import cr as cr_score
+from pcle_cli.focus.metrics import cpbd as cpbd_score
+from pcle_cli.focus.metrics import mbm as mbm_score
 from pcle_cli.frameworks.base import Command, FrameworkContext, Observation
 from pcle_cli.frameworks.registry import get_spec
 from pcle_cli.devices import make_device
@@ -40,6 +41,8 @@ from pcle_cli.recorder import AXIAL_MODES, Recorder
 from pcle_cli.sim.world import World
 from pcle_cli.task_metrics import TaskMetrics, metrics_of_columns
 
+#: Frames on which CPBD and MBM are computed (about 10 ms each): every Nth frame (2 Hz at 60 Hz).
+QUALITY_EVERY_FRAMES = 30
 #: Frames kept in the run directory, sub-sampled at 1.5 Hz like the paper's figure.
 SAMPLE_FRAME_HZ = 1.5
 
@@ -92,9 +95,6 @@ class TrialOptions:
     faults: tuple[Any, ...] = ()
     #: Open PyBullet's GUI instead of a DIRECT client (``pcle run --gui``; needs a display).
     gui: bool = False
-    #: Render frames in a worker process beside the loop (``None``: when a second CPU is free).
-    #: The frames are the same either way; only the wall time differs.
-    frame_worker: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -170,12 +170,7 @@ class Trial:
         self.last_qd = np.zeros(5)
         self.last_mode = ""
         self.done = False
-        self._exposures = 0
-        self._exposure_truth: list[tuple[float, np.ndarray]] = []
         self._place_start()
-        # After the familiarisation frame: a worker inherits the imager as it is now.
-        # No fork beside a GUI client (its window and GL context are this process's).
-        self.frames = make_frame_source(self.world.imager, False if options.gui else options.frame_worker)
 
     # ------------------------------------------------------------------ setup
     def _place_start(self) -> None:
@@ -206,37 +201,25 @@ class Trial:
         self.tick += 1
 
     def _acquire_frame(self) -> None:
-        """Start this tick's exposure and take delivery of the previous frame."""
-        distance, xy, roll, v_lat = self.world.imaging_inputs()
-        if self.framework.lateral == "hand":
-            v_lat = self.device.v_m_s[:2]
-        exposure = Exposure(self._exposures, self.time_s, distance, (float(xy[0]), float(xy[1])), roll,
-                            (float(v_lat[0]), float(v_lat[1])))
-        self._exposures += 1
-        # truth at the exposure's start, for the recorder: clearance and lens position
-        self._exposure_truth.append((self.world.clearance_m(), self.world.robot.tip_pose()[0]))
-        frame = self.frames.exchange(exposure)
-        if frame is None:
-            return
-        clearance_m, tip_p = self._exposure_truth.pop(0)
-        img = self.injector.frame(self.time_s, frame.image)
+        v_override = self.device.v_m_s[:2] if self.framework.lateral == "hand" else None
+        img = self.injector.frame(self.time_s, self.world.render_frame(lateral_velocity_m_s=v_override))
         if img is None:  # injected stall: no frame arrives, the last one ages
             return
-        if img is not frame.image:  # an injected fault replaced the image: score what arrived
-            frame = score(frame.index, frame.t_s, img)
-        self._deliver(frame, clearance_m, tip_p)
-
-    def _deliver(self, frame: Frame, clearance_m: float, tip_p: np.ndarray) -> None:
         self.frame_index += 1
-        self.frame = frame.image
-        self.frame_t_s = frame.t_s
-        self.frame_cr = frame.cr
-        self.frame_intensity = frame.intensity
-        self.recorder.frames.append([self.frame_index, self.frame_t_s, self.frame_cr, self.frame_intensity,
-                                     frame.cpbd, frame.mbm, clearance_m, *tip_p])
+        self.frame = img
+        self.frame_t_s = self.time_s
+        self.frame_cr = cr_score(img)
+        self.frame_intensity = float(img.mean())
+        clearance_m = self.world.clearance_m()  # truth: recorder only
+        cp = mb = float("nan")
+        if self.frame_index % QUALITY_EVERY_FRAMES == 0:
+            cp, mb = cpbd_score(img), mbm_score(img)
+        tip_p = self.world.robot.tip_pose()[0]
+        self.recorder.frames.append([self.frame_index, self.frame_t_s, self.frame_cr, self.frame_intensity, cp, mb,
+                                     clearance_m, *tip_p])
         every = max(1, round(self.rates.imaging_hz / SAMPLE_FRAME_HZ))
         if self.frame_index % every == 0:
-            self.recorder.sample_frame(self.frame_index, self.frame_t_s, frame.image)
+            self.recorder.sample_frame(self.frame_index, self.frame_t_s, img)
 
     def observe(self) -> Observation:
         """The measurements of this tick (what the real system could read)."""
@@ -356,8 +339,7 @@ class Trial:
         return metrics_of_columns(traj, frames, self.profile.focus.thresholds.t2, self.control_dt_s, self.time_s)
 
     def close(self) -> None:
-        """Release the frame source and the physics client."""
-        self.frames.close()
+        """Release the physics client."""
         self.world.close()
 
 

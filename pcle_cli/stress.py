@@ -26,7 +26,6 @@ from typing import Any
 
 import numpy as np
 
-from pcle_cli.acquisition import disable_frame_workers
 from pcle_cli.errors import ConfigError
 from pcle_cli.faults import FAULT_KINDS, Fault
 
@@ -163,7 +162,7 @@ def run_stress(frameworks: tuple[str, ...], trials: int, seed: int, jobs: int = 
             if on_result is not None:
                 on_result(results[-1])
     else:
-        with ProcessPoolExecutor(max_workers=jobs, initializer=disable_frame_workers) as pool:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
             for res in pool.map(run_trial, specs, chunksize=max(1, len(specs) // (jobs * 8))):
                 results.append(res)
                 if on_result is not None:

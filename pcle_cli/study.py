@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 
-from pcle_cli.acquisition import disable_frame_workers
 from pcle_cli.atomic import write_text_atomic
 from pcle_cli.errors import PcleInputError
 from pcle_cli.profile import Profile, build_profile, profile_to_dict
@@ -157,8 +156,7 @@ def execute(jobs: Sequence[Job], n_jobs: int = 1,
         import queue as queue_mod
 
         with multiprocessing.Manager() as manager, \
-                ProcessPoolExecutor(max_workers=min(n_jobs, len(sessions)),
-                                    initializer=disable_frame_workers) as pool:
+                ProcessPoolExecutor(max_workers=min(n_jobs, len(sessions))) as pool:
             q = manager.Queue()
             futures = [pool.submit(run_session, sjobs, q) for sjobs in sessions.values()]
             pending = len(jobs)

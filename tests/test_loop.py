@@ -47,10 +47,8 @@ def test_framework_sees_only_observations_through_the_cli(monkeypatch: pytest.Mo
     t = np.array([o.t_s for o in seen])
     np.testing.assert_array_equal(t, np.arange(100) * 3 / 600)  # integer ticks, not a float sum
     assert all(set(f.name for f in dataclasses.fields(o)) == set(OBSERVATION_FIELDS) for o in seen[:3])
-    # The frame in the observation is at least one frame period old (it arrives at the end of
-    # its exposure) and updates at 60 Hz.
-    assert all(o.frame_t_s <= o.t_s - 10 / 600 + 1e-12 for o in seen if o.frame is not None)
-    assert seen[0].frame is None and seen[4].frame is not None  # the first frame arrives at tick 10
+    # The frame in the observation is never newer than the observation and updates at 60 Hz.
+    assert all(o.frame_t_s <= o.t_s for o in seen)
     assert len({o.frame_index for o in seen}) == 30
     assert json.loads(res.stdout)["framework"] == "hybrid-cooperative"
 
@@ -61,9 +59,7 @@ def test_trial_ticks_rows_and_run_dir(tmp_path: Path) -> None:
     try:
         result = trial.run()
         assert trial.tick == 300 and result.sim_time_s == pytest.approx(0.5)
-        # 30 exposures start (ticks 0, 10, ..., 290); each arrives one frame period later, so
-        # the last one is still in flight when the run ends
-        assert len(trial.recorder.traj) == 100 and len(trial.recorder.frames) == 29
+        assert len(trial.recorder.traj) == 100 and len(trial.recorder.frames) == 30
         traj = np.asarray(trial.recorder.traj)
         # Clearance truth is recorded (for metrics) and is what the world says at the end.
         assert traj[-1, 20] == pytest.approx(trial.world.truth().clearance_m, abs=50e-6)

@@ -77,11 +77,10 @@ def test_every_framework_end_to_end(runs: dict[str, dict[str, Any]], framework: 
         assert (run_dir / name).is_file(), f"{name} missing in {run_dir}"
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["framework"] == framework and summary["metrics"] == metrics
-    # 1.5 s at 200 Hz control and 60 Hz imaging (integer ticks); the 90th frame is still in
-    # flight at the end (a frame arrives one period after its exposure starts).
+    # 1.5 s at 200 Hz control and 60 Hz imaging (integer ticks).
     traj_rows = (run_dir / "trajectory.csv").read_text().splitlines()
     frame_rows = (run_dir / "frames.csv").read_text().splitlines()
-    assert len(traj_rows) == 1 + 300 and len(frame_rows) == 1 + 89
+    assert len(traj_rows) == 1 + 300 and len(frame_rows) == 1 + 90
     with np.load(run_dir / "frames.npz") as npz:
         assert npz["frames"].ndim == 3 and npz["frames"].dtype == np.uint8 and len(npz["frames"]) >= 2
     events = [json.loads(ln) for ln in (run_dir / "events.jsonl").read_text().splitlines() if ln.strip()]

@@ -161,3 +161,27 @@ def test_non_finite_target_refused(client) -> None:
     robot = _robot(client)
     with pytest.raises(ValueError):
         robot.set_joint_targets([np.nan, 0, 0, 0, 0])
+
+
+def test_command_path_matches_the_array_formulas(client: int) -> None:
+    """apply_control on floats gives the motor positions of the numpy formulas, bit for bit."""
+    robot = _robot(client, seed=4)
+    lo, hi = robot.joint_limits()
+    vmax, step, half = robot.velocity_limits(), robot.resolution(), 0.5 * robot.backlash
+    dt = robot.dt_s
+    q0 = 0.5 * (lo + hi)
+    robot.reset(q0)
+    ref, out = q0.copy(), q0.copy()
+    rng = np.random.default_rng(9)
+    target = q0.copy()
+    for tick in range(600):
+        if tick % 3 == 0:  # a new target at the control rate, sometimes beyond a limit
+            target = np.clip(q0 + rng.normal(0.0, 3e-4, 5) * (1.0 + 40.0 * (tick % 150 == 0)), lo, hi)
+            robot.set_joint_targets(target)
+        robot.apply_control()
+        ref = ref + np.clip(target - ref, -vmax * dt, vmax * dt)
+        inp = np.round(ref / step) * step
+        out = np.clip(np.clip(out, inp - half, inp + half), lo, hi)
+        assert robot.q_motor().tobytes() == out.tobytes()
+        pb.stepSimulation(physicsClientId=robot.client)
+        robot.mark_stepped()

@@ -94,10 +94,11 @@ class SherRobot:
         self.backlash = rep / np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m])
         for j in range(pb.getNumJoints(self.body, physicsClientId=client)):
             pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=client)
+        # The command path's state as Python floats (apply_control runs at the physics rate).
         self._target = np.zeros(5)
-        self._ref = np.zeros(5)
-        self._input = np.zeros(5)
-        self._output = np.zeros(5)
+        self._target_l = [0.0] * 5
+        self._ref_l = [0.0] * 5
+        self._out_l = [0.0] * 5
         self._blocked: tuple[int, float] | None = None
         self._tip_state: tuple[Vec, Vec] | None = None
         self._tip: tuple[Vec, Vec] = (np.zeros(3), np.eye(3))
@@ -105,10 +106,10 @@ class SherRobot:
         # commands last sent per joint (PyBullet keeps a motor's target until it is replaced).
         self._state: tuple[Vec, Vec] | None = None
         self._sent: list[tuple[float, float] | None] = [None] * 5
-        self._max_step_l = (self._vmax * self.dt_s).tolist()
-        self._step_l = self._step.tolist()
-        self._half_l = (0.5 * self.backlash).tolist()
-        self._lower_l, self._upper_l = self._lower.tolist(), self._upper.tolist()
+        # per joint: (rate-limit step, resolution, half backlash, lower, upper, v_max)
+        self._joint_consts = tuple(zip((self._vmax * self.dt_s).tolist(), self._step.tolist(),
+                                       (0.5 * self.backlash).tolist(), self._lower.tolist(), self._upper.tolist(),
+                                       self._vmax.tolist()))
         self._vmax_l = self._vmax.tolist()
         self.reset(np.clip(np.zeros(5), self._lower, self._upper))
 
@@ -136,9 +137,9 @@ class SherRobot:
         self._state = None
         self._sent = [None] * 5
         self._target = q.copy()
-        self._ref = q.copy()
-        self._input = self._quantise(q)
-        self._output = q.copy()
+        self._target_l = q.tolist()
+        self._ref_l = q.tolist()
+        self._out_l = q.tolist()
         self._send(q, np.zeros(5))
 
     def mark_stepped(self) -> None:
@@ -169,7 +170,7 @@ class SherRobot:
 
     def q_motor(self) -> Vec:
         """The position the motors are driven to this tick (after rate limit, quantisation, backlash)."""
-        return self._output.copy()
+        return np.array(self._out_l)
 
     # ------------------------------------------------------------------ commands
 
@@ -179,9 +180,7 @@ class SherRobot:
         if not np.all(np.isfinite(q_des)):
             raise ValueError("q_des must be finite")
         self._target = np.clip(q_des, self._lower, self._upper)
-
-    def _quantise(self, q: Vec) -> Vec:
-        return np.round(q / self._step) * self._step
+        self._target_l = self._target.tolist()
 
     def apply_control(self) -> None:
         """Advance the command path by one physics tick and command the motors (call before stepping).
@@ -190,27 +189,20 @@ class SherRobot:
         numpy's semantics: ``clip`` is ``min(max(x, lo), hi)`` and the quantiser rounds half
         to even keeping the sign of zero, as ``np.round`` does.
         """
-        target, ref_a, out_a = self._target.tolist(), self._ref.tolist(), self._output.tolist()
-        ref_l, inp_l, out_l, vel_l = [0.0] * 5, [0.0] * 5, [0.0] * 5, [0.0] * 5
+        target, ref_l, out_l = self._target_l, self._ref_l, self._out_l
+        vel_l = [0.0] * 5
         blocked = self._blocked
         dt = self.dt_s
-        for k in range(5):
-            ms = self._max_step_l[k]
-            r = ref_a[k] + min(max(target[k] - ref_a[k], -ms), ms)
-            step = self._step_l[k]
+        for k, (ms, step, half, lo, hi, vm) in enumerate(self._joint_consts):
+            r = ref_l[k] + min(max(target[k] - ref_l[k], -ms), ms)
             n = round(r / step)
             inp = (float(n) if n else math.copysign(0.0, r / step)) * step
-            half = self._half_l[k]
-            o = min(max(out_a[k], inp - half), inp + half)
-            o = min(max(o, self._lower_l[k]), self._upper_l[k])
+            o = min(max(out_l[k], inp - half), inp + half)
+            o = min(max(o, lo), hi)
             if blocked is not None and blocked[0] == k:  # injected fault: the joint is jammed where it stopped
                 o = blocked[1]
-            vm = self._vmax_l[k]
-            ref_l[k], inp_l[k], out_l[k] = r, inp, o
-            vel_l[k] = min(max((o - out_a[k]) / dt, -vm), vm)
-        self._ref = np.array(ref_l)
-        self._input = np.array(inp_l)
-        self._output = np.array(out_l)
+            vel_l[k] = min(max((o - out_l[k]) / dt, -vm), vm)
+            ref_l[k], out_l[k] = r, o
         self._send_lists(out_l, vel_l)
 
     @property

@@ -162,3 +162,12 @@ def test_edge_widths_equal_the_pixel_walk() -> None:
         rows, cols, widths = edge_widths(img, edges, gx)
         assert rows.size > 50
         assert np.array_equal(widths, _edge_widths_by_walking(img, edges, gx))
+
+
+def test_scores_do_not_depend_on_the_machine_s_thread_count() -> None:
+    """Importing the metrics pins OpenCV to one thread (parallel Canny differs per thread count)."""
+    import cv2
+
+    import pcle_cli.focus.metrics  # noqa: F401  (the import sets it)
+
+    assert cv2.getNumThreads() == 1

@@ -235,3 +235,19 @@ def test_force_sensor_bit_identical() -> None:
             assert _same(reading, ref)
     with pytest.raises(ValueError):
         a.measure([0.0, np.inf, 0.0, 0.0, 0.0, 0.0])
+
+
+def test_shared_float_helpers_match_numpy() -> None:
+    from pcle_cli.control.floats import clip, floats3, rotate3
+
+    rng = np.random.default_rng(11)
+    R = rot_from_rodrigues(np.array([0.2, -0.4, 0.9]))
+    for v in [rng.normal(size=3), [1, 2, 3], (0.5, -0.0, 2.0), np.arange(3, dtype=np.float32), [np.inf, 0.0, 1.0]]:
+        want = np.asarray(v, dtype=float).reshape(3)
+        assert floats3(v) == want.tolist() and all(type(a) is float for a in floats3(v))
+        assert _same(rotate3(R, False, v), R @ want)
+        assert _same(rotate3(np.eye(3), True, v), np.eye(3) @ want)
+    # clip is np.clip with array bounds, as the QP and the monitor used it (scalar bounds keep
+    # the signed zero of v instead: numpy's two paths differ there)
+    for v, lo, hi in [(0.3, -1.0, 1.0), (-2.0, -1.0, 1.0), (2.0, -1.0, 1.0), (-0.0, 0.0, 1.0), (0.0, -1.0, -0.0)]:
+        assert _same(clip(v, lo, hi), np.clip(np.array([v]), np.array([lo]), np.array([hi]))[0])

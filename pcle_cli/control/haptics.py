@@ -22,17 +22,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pcle_cli.control.floats import floats3 as _floats3
+
 Array = NDArray[np.float64]
-
-
-_F64 = np.dtype(np.float64)
-
-
-def _floats3(v: ArrayLike) -> list[float]:
-    """A 3-vector as a list of Python floats."""
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
-        return v.tolist()
-    return np.asarray(v, dtype=float).reshape(3).tolist()
 
 
 def compliance_wrench(

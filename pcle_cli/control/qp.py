@@ -24,16 +24,12 @@ from numpy.typing import ArrayLike, NDArray
 from qpsolvers import Problem, solve_problem
 from qpsolvers.exceptions import QPError
 
+from pcle_cli.control.floats import clip as _clip
+
 Array = NDArray[np.float64]
 
 #: Tolerance (in joint units) on the box when the returned velocity is checked.
 _BOX_TOL = 1e-9
-
-
-def _clip(v: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one finite float: ``min(max(v, lo), hi)`` with numpy's tie rule (signed zeros alike)."""
-    r = v if v > lo else lo
-    return r if r < hi else hi
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pcle_cli.control.floats import clip as _clip
 from pcle_cli.frameworks.base import Observation
 from pcle_cli.profile import SafetyConfig
 
@@ -518,12 +519,6 @@ class SafetyMonitor:
     def state_code(self) -> int:
         """Index of the state in :data:`SAFETY_STATES` (the trajectory's ``safety_state`` column)."""
         return SAFETY_STATES.index(self.state)
-
-
-def _clip(v: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float: ``min(max(v, lo), hi)``, ties (signed zeros) to the bound, as numpy."""
-    r = v if v > lo else lo
-    return r if r < hi else hi
 
 
 def _min0(v: float) -> float:

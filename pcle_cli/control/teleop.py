@@ -29,6 +29,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from pcle_cli.control.floats import floats3 as _floats3
+from pcle_cli.control.floats import rotate3 as _rotate3
 from pcle_cli.control.spatial import is_rotation, rodrigues
 
 Array = NDArray[np.float64]
@@ -37,23 +39,6 @@ _I3 = np.eye(3)
 
 def _vec3(v: ArrayLike) -> Array:
     return np.asarray(v, dtype=float).reshape(3).copy()
-
-
-_F64 = np.dtype(np.float64)
-
-
-def _floats3(v: ArrayLike) -> list[float]:
-    """A 3-vector as a list of Python floats."""
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
-        return v.tolist()
-    return np.asarray(v, dtype=float).reshape(3).tolist()
-
-
-def _rotate3(R: Array, identity: bool, v: list[float]) -> list[float]:
-    """``R @ v`` as floats; for the identity ``v + 0.0``, which is what BLAS returns for finite ``v``."""
-    if identity and math.isfinite(v[0] + v[1] + v[2]):
-        return [v[0] + 0.0, v[1] + 0.0, v[2] + 0.0]
-    return (R @ np.array(v, dtype=float)).tolist()
 
 
 def _rotvec(R: Array) -> Array:

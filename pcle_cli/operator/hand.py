@@ -26,8 +26,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
+from pcle_cli.control.floats import floats3 as _floats3
+from pcle_cli.control.floats import rotate3 as _rotate3
 from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import OperatorConfig
 
@@ -35,16 +36,6 @@ from pcle_cli.profile import OperatorConfig
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v * (limit / n) if n > limit else v
-
-
-_F64 = np.dtype(np.float64)
-
-
-def _floats3(v: ArrayLike) -> list[float]:
-    """A 3-vector as a list of Python floats."""
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
-        return v.tolist()
-    return np.asarray(v, dtype=float).reshape(3).tolist()
 
 
 def _norm_gt(v: Sequence[float], limit: float) -> bool:
@@ -70,15 +61,6 @@ def _clip_norm3(v: list[float], limit: float) -> list[float]:
         return v
     scale = limit / float(np.linalg.norm(np.array(v, dtype=float)))
     return [a * scale for a in v]
-
-
-def _rotate3(R: np.ndarray, identity: bool, v: ArrayLike) -> list[float]:
-    """``R @ v`` as floats; for the identity ``v + 0.0``, which is what BLAS returns for finite ``v``."""
-    if identity:
-        x, y, z = _floats3(v)
-        if math.isfinite(x + y + z):
-            return [x + 0.0, y + 0.0, z + 0.0]
-    return (R @ np.asarray(v, dtype=float)).tolist()
 
 
 class ManualHand:

@@ -95,7 +95,6 @@ class SherRobot:
         for j in range(pb.getNumJoints(self.body, physicsClientId=client)):
             pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=client)
         # The command path's state as Python floats (apply_control runs at the physics rate).
-        self._target = np.zeros(5)
         self._target_l = [0.0] * 5
         self._ref_l = [0.0] * 5
         self._out_l = [0.0] * 5
@@ -136,11 +135,10 @@ class SherRobot:
             pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
         self._state = None
         self._sent = [None] * 5
-        self._target = q.copy()
         self._target_l = q.tolist()
         self._ref_l = q.tolist()
         self._out_l = q.tolist()
-        self._send(q, np.zeros(5))
+        self._send_lists(self._out_l, [0.0] * 5)
 
     def mark_stepped(self) -> None:
         """Forget the joint state read since the last physics step (call after each ``stepSimulation``)."""
@@ -166,7 +164,7 @@ class SherRobot:
 
     def q_target(self) -> Vec:
         """The last target given to :meth:`set_joint_targets` (after clipping)."""
-        return self._target.copy()
+        return np.array(self._target_l)
 
     def q_motor(self) -> Vec:
         """The position the motors are driven to this tick (after rate limit, quantisation, backlash)."""
@@ -179,8 +177,7 @@ class SherRobot:
         q_des = np.asarray(q_des, dtype=float).reshape(5)
         if not np.all(np.isfinite(q_des)):
             raise ValueError("q_des must be finite")
-        self._target = np.clip(q_des, self._lower, self._upper)
-        self._target_l = self._target.tolist()
+        self._target_l = np.clip(q_des, self._lower, self._upper).tolist()
 
     def apply_control(self) -> None:
         """Advance the command path by one physics tick and command the motors (call before stepping).
@@ -216,9 +213,6 @@ class SherRobot:
             self._blocked = None
         elif self._blocked is None or self._blocked[0] != index:
             self._blocked = (int(index), float(self.q()[int(index)]))
-
-    def _send(self, q: Vec, qd: Vec) -> None:
-        self._send_lists(q.tolist(), qd.tolist())
 
     def _send_lists(self, q_l: list[float], qd_l: list[float]) -> None:
         """Command the motors; a joint whose target and velocity are unchanged keeps its command."""

@@ -122,7 +122,7 @@ class World:
         self.imager: Any = None
         self.mtm: Any = None
         self._pre_step: list[Callable[[World], None]] = []
-        self._clearance_key: tuple[int, tuple[Vec, Vec]] | None = None
+        self._clearance_state: tuple[Vec, Vec] | None = None
         self._clearance = math.inf
         if with_mtm:
             from pcle_cli.sim.mtm import VirtualMTM  # the MTM is another module's job
@@ -220,12 +220,13 @@ class World:
     def clearance_m(self) -> float:
         """Signed clearance from the lens along the optical axis to the retina (``inf`` on a miss).
 
-        Cached for the current tick and joint state (the loop asks for it several times per tick).
+        Cached on the robot's joint-state object (the loop asks for it several times per tick),
+        which is new after every physics step and every reset; the eye moves only in a step.
         """
-        key = (self.tick, self.robot.joint_state())
-        if self._clearance_key is None or key[0] != self._clearance_key[0] or key[1] is not self._clearance_key[1]:
+        state = self.robot.joint_state()
+        if state is not self._clearance_state:
             p, R = self.robot.tip_pose()
-            self._clearance_key, self._clearance = key, self.eye.clearance_m(p, R[:, 2])
+            self._clearance_state, self._clearance = state, self.eye.clearance_m(p, R[:, 2])
         return self._clearance
 
     def truth(self) -> Truth:

@@ -201,9 +201,7 @@ class ComposedFramework:
         xd_lat = _lock(self.lateral_source.velocity(obs), self.lock_orientation)
         xd, mode, info = self.axial_source.combine(obs, xd_lat)
         xd = np.asarray(xd, dtype=float)
-        if xd is xd_lat and self.lock_orientation:
-            pass  # the lateral twist passed through: already our own locked copy
-        else:
+        if not (xd is xd_lat and self.lock_orientation):  # a passed-through twist is our locked copy already
             xd = _lock(xd, self.lock_orientation)
         return Command(xd_des=xd, axial_mode=mode, info=info)
 

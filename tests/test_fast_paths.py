@@ -245,8 +245,9 @@ def test_shared_float_helpers_match_numpy() -> None:
     for v in [rng.normal(size=3), [1, 2, 3], (0.5, -0.0, 2.0), np.arange(3, dtype=np.float32), [np.inf, 0.0, 1.0]]:
         want = np.asarray(v, dtype=float).reshape(3)
         assert floats3(v) == want.tolist() and all(type(a) is float for a in floats3(v))
-        assert _same(rotate3(R, False, v), R @ want)
-        assert _same(rotate3(np.eye(3), True, v), np.eye(3) @ want)
+        with np.errstate(invalid="ignore"):  # inf * 0 in the non-finite case, on both sides
+            assert _same(rotate3(R, False, v), R @ want)
+            assert _same(rotate3(np.eye(3), True, v), np.eye(3) @ want)
     # clip is np.clip with array bounds, as the QP and the monitor used it (scalar bounds keep
     # the signed zero of v instead: numpy's two paths differ there)
     for v, lo, hi in [(0.3, -1.0, 1.0), (-2.0, -1.0, 1.0), (2.0, -1.0, 1.0), (-0.0, 0.0, 1.0), (0.0, -1.0, -0.0)]:

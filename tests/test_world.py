@@ -115,6 +115,37 @@ def test_imaging_inputs_and_render() -> None:
         assert img.ndim == 2 and w.imager is not None
 
 
+def test_motion_blur_velocity_is_the_mean_over_the_exposure() -> None:
+    """The SHER moves in 1 um command steps: blur takes the displacement over one exposure.
+
+    After a frame, a lateral move of 5 um commanded in five 1 um steps, spread over the next
+    exposure (10 ticks at 600 Hz), must give a blur velocity of 5 um / (1/60 s) = 0.3 mm/s,
+    although the instantaneous tip velocity at the frame tick is zero or a spike.
+    """
+    with World(Profile(), seed=0) as w:
+        w.step(60)  # settle at home
+        w.render_frame()
+        q0 = w.robot.q_target().copy()
+        p0 = w.robot.tip_pose()[0].copy()
+        for k in range(1, 11):
+            if k % 2 == 0:
+                w.robot.set_joint_targets(q0 + np.array([1e-6 * (k // 2), 0.0, 0.0, 0.0, 0.0]))
+            w.step()
+        _, _, _, v_lat = w.imaging_inputs()
+        moved = w.robot.tip_pose()[0] - p0
+        assert np.allclose(v_lat, moved[:2] * 60.0, rtol=0, atol=1e-9)
+        assert 0.2e-3 < v_lat[0] < 0.35e-3 and abs(v_lat[1]) < 1e-5
+        # without an exposure start (after a placement), the instantaneous velocity is used
+        w.place_probe(w.robot.tip_pose()[0][:2], 700e-6)
+        _, _, _, v_now = w.imaging_inputs()
+        assert np.allclose(v_now, w.tip_velocity_m_s()[:2], atol=1e-12)
+        # a previous frame more than two exposures old does not anchor the blur either
+        w.render_frame()
+        w.step(21)
+        _, _, _, v_old = w.imaging_inputs()
+        assert np.allclose(v_old, w.tip_velocity_m_s()[:2], atol=1e-12)
+
+
 def test_place_probe_and_tissue_height() -> None:
     with World(Profile(), seed=3) as w:
         xy = np.array([1e-3, -0.5e-3])

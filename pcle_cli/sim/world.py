@@ -124,6 +124,11 @@ class World:
         self._pre_step: list[Callable[[World], None]] = []
         self._clearance_state: tuple[Vec, Vec] | None = None
         self._clearance = math.inf
+        #: (tick, lens position relative to the eye) at the last rendered frame: the start of the
+        #: next frame's exposure (see :meth:`imaging_inputs`).
+        self._exposure_anchor: tuple[int, Vec] | None = None
+        #: Ticks of one exposure; a previous frame at most two exposures old anchors the blur.
+        self._exposure_ticks = max(1, round(profile.imaging.exposure_s * self.physics_hz))
         if with_mtm:
             from pcle_cli.sim.mtm import VirtualMTM  # the MTM is another module's job
 
@@ -209,6 +214,7 @@ class World:
                 "needs joints outside robot.joint_lower/joint_upper"
             )
         self.robot.reset(q)
+        self._exposure_anchor = None  # a jump, not a motion: the next frame has no exposure start
         return q
 
     def tip_velocity_m_s(self) -> Vec:
@@ -249,20 +255,30 @@ class World:
         """``(distance_m, tissue_xy_m, roll_rad, lateral_velocity_m_s (2,))`` for the imager now.
 
         Distance is the clearance clipped to ``[0, FAR_DISTANCE_M]``; ``tissue_xy_m`` is the
-        eye-frame (x, y) where the optical axis meets the retina; the lateral velocity is the
-        (x, y) part of the lens velocity relative to the eye with its axial part removed.
+        eye-frame (x, y) where the optical axis meets the retina. The lateral velocity is the
+        (x, y) part of the lens motion relative to the eye, with its axial part removed, averaged
+        over the frame's exposure: the lens displacement since the previous rendered frame
+        divided by the time between them, when that frame is at most two exposures old (the
+        loop's 60 Hz stream). Motion blur is the path swept during the exposure, and the SHER
+        moves in steps of its 1 um command resolution, so the instantaneous velocity of one
+        physics tick is mostly zero with spikes of several mm/s: it is used only when there is
+        no such previous frame (the first frame, a single render, a frame after a placement).
         """
         p, R = self.robot.tip_pose()
         axis = R[:, 2]
         c = self.clearance_m()  # the same ray query, cached for this tick and joint state
         hit = p + c * axis if math.isfinite(c) else p
         xy = self.eye.to_eye(hit)[:2]
-        v, _ = self.robot.tip_velocity()
-        if self.patient.moving:
-            dt = 1.0 / self.physics_hz
-            v_rel = v - (self.patient.offset_m(self.time_s) - self.patient.offset_m(max(self.time_s - dt, 0.0))) / dt
+        anchor = self._exposure_anchor
+        if anchor is not None and 0 < self.tick - anchor[0] <= 2 * self._exposure_ticks:
+            v_rel = (p - self.eye.offset_m - anchor[1]) * (self.physics_hz / (self.tick - anchor[0]))
         else:
-            v_rel = v
+            v, _ = self.robot.tip_velocity()
+            if self.patient.moving:
+                dt = 1.0 / self.physics_hz
+                v_rel = v - (self.patient.offset_m(self.time_s) - self.patient.offset_m(max(self.time_s - dt, 0.0))) / dt
+            else:
+                v_rel = v
         v_lat = v_rel - float(v_rel @ axis) * axis
         distance = min(max(c, 0.0), FAR_DISTANCE_M) if math.isfinite(c) else FAR_DISTANCE_M
         return distance, xy, float(self.robot.joint_state()[0][4]), v_lat[:2].copy()
@@ -277,7 +293,10 @@ class World:
         distance, xy, roll, v_lat = self.imaging_inputs()
         if lateral_velocity_m_s is not None:
             v_lat = np.asarray(lateral_velocity_m_s, dtype=float).reshape(2)
-        return self.imager.render(distance, xy, roll, v_lat, self.time_s)
+        frame = self.imager.render(distance, xy, roll, v_lat, self.time_s)
+        # This frame's end is the next one's exposure start (lens relative to the eye).
+        self._exposure_anchor = (self.tick, self.robot.tip_pose()[0] - self.eye.offset_m)
+        return frame
 
 
 def _disconnect(client: int) -> None:

@@ -260,6 +260,9 @@ class _Record:
     states: set[str] | None = None
     worst_clearance_m: float = math.inf
     contact: bool = False
+    #: joint-block: the largest distance the jammed joint was commanded away from where it
+    #: stuck while the fault lasted (truth; what a tracking-error detector can see) [m].
+    block_departure_m: float = 0.0
 
 
 class FaultTracker:
@@ -271,11 +274,19 @@ class FaultTracker:
     response counts as reaching it (:data:`STATE_IMPLIES`). ``patient-jump`` has no detector:
     it is handled when the clearance stayed positive while it lasted. A fault that never
     reached its stream (:func:`masked_by`) is reported with response ``masked``.
+
+    A jammed joint is only visible as a tracking error, so a ``joint-block`` whose joint was never
+    commanded further than ``block_detect_m`` from where it stuck (the monitor's tracking-error
+    limit) cannot be detected by any such detector and changes nothing the robot does: it is
+    reported with response ``undetectable`` and counts as handled when the clearance stayed
+    positive. ``block_detect_m=None`` judges every joint-block by detection alone.
     """
 
-    def __init__(self, faults: tuple[Fault, ...], control_dt_s: float, frame_timeout_s: float) -> None:
+    def __init__(self, faults: tuple[Fault, ...], control_dt_s: float, frame_timeout_s: float,
+                 block_detect_m: float | None = None) -> None:
         self.control_dt_s = control_dt_s
         self.frame_timeout_s = frame_timeout_s
+        self.block_detect_m = block_detect_m
         self.faults = tuple(faults)
         self.records = [_Record(f, states=set()) for f in faults]
         #: After a fault ends, detections are still attributed to it for this long (a stale
@@ -283,13 +294,15 @@ class FaultTracker:
         self.grace_s = 0.25
 
     def update(self, t_s: float, causes: frozenset[str], responses: frozenset[str], state: str,
-               clearance_m: float) -> None:
-        """Record one control tick."""
+               clearance_m: float, block_departure_m: float = 0.0) -> None:
+        """Record one control tick (``block_departure_m``: see :attr:`_Record.block_departure_m`)."""
         for r in self.records:
             f = r.fault
             if f.active(t_s):
                 r.worst_clearance_m = min(r.worst_clearance_m, clearance_m)
                 r.contact = r.contact or clearance_m <= 0.0
+                if f.kind == "joint-block":
+                    r.block_departure_m = max(r.block_departure_m, block_departure_m)
             if not (f.t_s - 1e-12 <= t_s < f.end_s + self.grace_s):
                 continue
             assert r.states is not None
@@ -347,6 +360,10 @@ class FaultTracker:
                 # whole time): nothing to detect or handle; the masking fault is judged itself.
                 handled = True
                 response = "masked"
+            elif (f.kind == "joint-block" and r.detected_t_s is None and self.block_detect_m is not None
+                  and r.block_departure_m <= self.block_detect_m):
+                handled = not r.contact
+                response = "undetectable"
             else:
                 handled = (r.detected_t_s is not None and r.response_t_s is not None
                            and r.response_t_s - r.detected_t_s <= self.control_dt_s + 1e-9)
@@ -366,5 +383,6 @@ class FaultTracker:
                 "worst_clearance_um": None if not math.isfinite(r.worst_clearance_m) else round(r.worst_clearance_m * 1e6, 3),
                 "handled": bool(handled),
                 "masked_by": [m.spec() for m in masking],
+                "block_departure_um": round(r.block_departure_m * 1e6, 3) if f.kind == "joint-block" else None,
             })
         return out

@@ -155,7 +155,9 @@ class Trial:
             self.world.patient.inject_jump(t0_s, t1_s, dz_m)
         self.monitor = SafetyMonitor(profile.safety, SafetyLimits.from_robot(self.world.robot), self.control_dt_s,
                                      self.frame_dt_s, lateral=self.framework.lateral, on_event=self.recorder.event)
-        self.fault_tracker = FaultTracker(self.injected, self.control_dt_s, profile.safety.frame_timeout_s)
+        self.fault_tracker = FaultTracker(self.injected, self.control_dt_s, profile.safety.frame_timeout_s,
+                                          block_detect_m=profile.safety.tracking_error_factor
+                                          * self.monitor.limits.repeatability_m)
         self.wrench = np.zeros(6)
         self.wrench_t_s = -1.0
         self.mtm_p: np.ndarray | None = None
@@ -285,10 +287,19 @@ class Trial:
                 robot.set_joint_targets(target)
         self.last_cmd, self.last_qd = cmd, qd
         clearance_m = self.world.clearance_m()  # truth: recorder only
-        self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m)
+        self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m,
+                                  self._block_departure_m())
         mode_code = AXIAL_MODES.index(mode) if mode in AXIAL_MODES else len(AXIAL_MODES) - 1
         self.recorder.traj.append([t, *obs.q, *obs.tip_p, *obs.tip_R[:, 2], *xd[:3], *qd,
                                    clearance_m, mode_code, self.monitor.state_code])
+
+    def _block_departure_m(self) -> float:
+        """Truth for the fault tracker: how far the jammed joint is commanded from where it is [m]."""
+        robot = self.world.robot
+        j = robot.blocked
+        if j is None:
+            return 0.0
+        return abs(float(robot.q_target()[j]) - float(robot.q()[j]))
 
     def _inject_joint_block(self, t_s: float) -> None:
         """Jam (or free) a joint while a joint-block fault lasts: the fastest-commanded prismatic joint."""

@@ -142,6 +142,8 @@ def summarise(results: list[dict[str, Any]], frameworks: tuple[str, ...], trials
             "faults_handled": len(faults) - len(unhandled),
             # handled vacuously: overridden the whole time by a stronger fault on the same stream
             "faults_masked": sum(1 for f in faults if f.get("masked_by")),
+            # handled without detection: a jammed joint never commanded beyond the tracking-error limit
+            "faults_undetectable": sum(1 for f in faults if f.get("response") == "undetectable"),
             "by_kind": {k: sum(1 for f in faults if f["kind"] == k) for k in FAULT_KINDS if any(f["kind"] == k for f in faults)},
             "unhandled": unhandled[:20],
         }

@@ -239,3 +239,28 @@ def test_state_implies_only_what_it_commands() -> None:
     assert not judged("force-stall", "force-stale", "ENABLED", frozenset())
     assert judged("image-saturated", "saturated-frame", "HOLD", frozenset({"hold"}))
     assert not judged("force-nan", "nonfinite-input", "RETRACT", frozenset({"retract"}))  # a retraction is no zero
+
+
+def test_joint_block_never_commanded_beyond_the_limit_is_undetectable_not_unhandled() -> None:
+    """A jammed joint that is never asked to move more than the tracking-error limit cannot be seen.
+
+    It is then reported ``undetectable`` (handled, no contact); commanded beyond the limit and
+    not detected, it stays unhandled; without a limit the tracker judges by detection alone.
+    """
+    from pcle_cli.faults import FaultTracker
+
+    def report(departure_m: float, limit_m: float | None, clearance_m: float = 5e-4) -> dict:
+        tracker = FaultTracker((Fault("joint-block", 0.1, 0.2),), control_dt_s=TICK, frame_timeout_s=0.2,
+                               block_detect_m=limit_m)
+        for k in range(100):
+            t_s = k * TICK
+            active = 0.1 <= t_s < 0.3
+            tracker.update(t_s, frozenset(), frozenset(), "ENABLED", clearance_m, departure_m if active else 0.0)
+        return tracker.report()[0]
+
+    quiet = report(4.5e-6, 30e-6)
+    assert quiet["handled"] and quiet["response"] == "undetectable" and quiet["block_departure_um"] == 4.5
+    missed = report(45e-6, 30e-6)
+    assert not missed["handled"] and missed["response"] == "none" and missed["block_departure_um"] == 45.0
+    assert not report(4.5e-6, None)["handled"]
+    assert not report(4.5e-6, 30e-6, clearance_m=-1e-6)["handled"]  # contact while it lasted

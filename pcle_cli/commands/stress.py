@@ -56,5 +56,8 @@ def stress(
                       str(row["faults_injected"]), str(row["faults_handled"]))
     console.print(table)
     for name, row in out["by_framework"].items():
+        if row["faults_undetectable"]:
+            console.print(f"{name}: {row['faults_undetectable']} joint-block(s) undetectable: the jammed joint was never "
+                          "commanded beyond the tracking-error limit (no effect on the motion)")
         if row["unhandled"]:
             console.print(f"{name}: not handled: {', '.join(row['unhandled'])}")

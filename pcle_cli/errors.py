@@ -31,5 +31,16 @@ class ModelError(PcleInputError):
     """A prior model cannot be fitted, read or used."""
 
 
+class RegistrationIncomplete(ModelError):
+    """The registration scan did not finish its lap: a prior fitted to part of the region would extrapolate.
+
+    ``time_s`` is the scan time spent (the operator's time is spent even when the scan fails).
+    """
+
+    def __init__(self, message: str, time_s: float) -> None:
+        super().__init__(message)
+        self.time_s = float(time_s)
+
+
 class SolverError(PcleError):
     """The velocity QP failed; the caller commands zero velocity for the tick."""

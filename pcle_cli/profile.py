@@ -301,7 +301,8 @@ class OperatorConfig(Section):
     sharp_good: float = Field(0.47, gt=0, le=1)
     #: Perceived sharpness below which the operator waits for focus before moving on.
     sharp_poor: float = Field(0.25, ge=0, lt=1)
-    #: After this long with a poor image the operator moves on anyway [s].
+    #: After this long crawling slower than patience_fraction (the image poor, or only barely
+    #: better than sharp_poor) the operator moves on anyway [s].
     patience_s: float = Field(3.0, gt=0, le=60.0)
     #: Speed fraction used once patience has run out.
     patience_fraction: float = Field(0.3, gt=0, le=1)

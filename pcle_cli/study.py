@@ -102,8 +102,10 @@ def execute_job(job: Job) -> dict[str, Any]:
             registration = {"ok": True, "time_s": round(outcome.registration_time_s, 6), "prior": job.register_to,
                             "truth_rms_error_um": round(outcome.truth_rms_error_um, 3), "error": None}
             prior = load_prior_file(outcome.model_path)
-        except PcleInputError as exc:  # too few in-focus frames to fit: the trial runs on Algorithm 1
-            registration = {"ok": False, "time_s": None, "prior": None, "truth_rms_error_um": None, "error": str(exc)}
+        except PcleInputError as exc:  # too few in-focus frames, or an unfinished lap: the trial runs on Algorithm 1
+            # an unfinished scan still took the operator's time: it counts in the task time with registration
+            registration = {"ok": False, "time_s": getattr(exc, "time_s", None), "prior": None,
+                            "truth_rms_error_um": None, "error": str(exc)}
             prior_missing = True
     if job.prior_from is not None:
         if Path(job.prior_from).is_file():

@@ -127,6 +127,21 @@ def test_waits_when_image_poor_but_not_forever() -> None:
     assert 0.0 < op.speed_factor(2.2, 0.35) < 1.0
 
 
+def test_patience_also_ends_a_crawl_just_above_poor() -> None:
+    """Sharpness stuck just above sharp_poor gives a near-zero speed: patience must end it too.
+
+    (A registration scan over a low-contrast patch of tissue crawled at under 1 % of the speed
+    for two minutes before this rule counted such a crawl.)
+    """
+    cfg = OperatorConfig(patience_s=2.0, patience_fraction=0.3, sharp_poor=0.25, sharp_good=0.47)
+    op = Operator(cfg, TaskPath.triangle(np.zeros(2), 3e-3), np.random.default_rng(0))
+    assert op.speed_factor(0.0, 0.26) < 0.01
+    assert op.speed_factor(1.9, 0.26) < 0.01
+    assert op.speed_factor(2.1, 0.26) == pytest.approx(0.3)
+    assert op.speed_factor(2.2, 0.40) > 0.3  # a better image: its own, faster pace
+    assert op.speed_factor(2.3, 0.26) < 0.01  # the crawl starts again, and so does the patience
+
+
 def test_axial_from_far_advances_then_hovers_at_peak() -> None:
     cfg = OperatorConfig()
     path = TaskPath.triangle(np.zeros(2), 3e-3)

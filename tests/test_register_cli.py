@@ -119,3 +119,22 @@ def test_collinear_region_refused_before_the_scan(collinear_region: Path, tmp_pa
     _assert_one_error_line(_invoke("register", "--region", str(collinear_region), "--set", "task.duration_s=0.2",
                                    "--out", str(tmp_path / "p.yaml"), "--json"))
     assert calls == []
+
+
+def test_unfinished_scan_is_refused_and_saves_no_prior(tmp_path: Path) -> None:
+    """A scan that runs out of time mid-lap would fit part of the region: refused, nothing written."""
+    line = _assert_one_error_line(_invoke("register", "--set", "task.duration_s=3", "--out", str(tmp_path / "p.yaml"),
+                                          "--json"))
+    assert "did not finish its lap" in line and "task.duration_s=" in line, line
+    assert not (tmp_path / "p.yaml").exists()
+
+
+def test_unfinished_scan_error_carries_the_scan_time(tmp_path: Path) -> None:
+    """The refusal carries the scan time spent, which the study adds to the hybrid task time."""
+    from pcle_cli.errors import RegistrationIncomplete
+    from pcle_cli.profile import load_profile
+    from pcle_cli.registration_scan import run_registration
+
+    with pytest.raises(RegistrationIncomplete) as info:
+        run_registration(load_profile(overrides={"task.duration_s": 2.0}), 0, tmp_path / "p.yaml")
+    assert info.value.time_s == pytest.approx(2.0)

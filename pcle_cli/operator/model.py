@@ -10,7 +10,7 @@ freehand probe pose.
 Lateral: pure pursuit of a look-ahead point ``lookahead_mm`` ahead of the tip's progress on
 the path, at ``speed_mm_s`` scaled down by a smooth function of perceived sharpness (waiting
 for focus when the image is poor, but moving on at ``patience_fraction`` after
-``patience_s``), slowing to the final point. Axial, along the tissue normal the operator
+``patience_s`` spent slower than that), slowing to the final point. Axial, along the tissue normal the operator
 assumes (+z, looking down the microscope): a dark image means too far (advance, -z), a
 bright one too close (retract, +z), both judged against the brightness of the sharp images
 it has seen; otherwise it climbs perceived sharpness: keep the
@@ -202,11 +202,13 @@ class Operator:
         """Fraction of ``speed_mm_s`` used at this perceived sharpness (with patience)."""
         cfg = self.cfg
         q = smoothstep((sharpness - cfg.sharp_poor) / (cfg.sharp_good - cfg.sharp_poor))
-        if sharpness < cfg.sharp_poor:
+        # Patience: crawling slower than patience_fraction (a poor image, or one that stays barely
+        # above sharp_poor, where the smoothstep is ~0) for patience_s, the operator moves on.
+        if q < cfg.patience_fraction:
             if self._poor_since is None:
                 self._poor_since = t_s
             if t_s - self._poor_since >= cfg.patience_s:
-                q = max(q, cfg.patience_fraction)
+                q = cfg.patience_fraction
         else:
             self._poor_since = None
         return q

@@ -220,3 +220,18 @@ def test_run_with_prior_each_axial_variant(plane_prior: Path, tmp_path: Path, ax
     modes = {e.get("mode") for e in map(json.loads, (run_dir / "events.jsonl").read_text().splitlines())}
     # Algorithm 2 drives the axis from the model inside the region; Algorithm 1 alone never does.
     assert ("model" in modes) == (axial != "optimizer"), modes
+
+
+def test_metrics_table_shows_the_units() -> None:
+    """Units in square brackets are text, not rich markup ("[s]" once vanished as a style tag)."""
+    from rich.console import Console
+
+    from pcle_cli.commands.report import metrics_table
+
+    console = Console(record=True, width=120)
+    console.print(metrics_table({"task_time_s": 59.0, "min_clearance_um": 694.4, "motion_smoothness": 19.0,
+                                 "peak_lateral_speed_mm_s": 2.1}, title="run [x]"))
+    text = console.export_text()
+    for unit in ("task time [s]", "min clearance [um]", "motion smoothness [m/s^3]", "peak lateral speed [mm/s]",
+                 "run [x]"):
+        assert unit in text, text

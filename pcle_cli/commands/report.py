@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from pcle_cli.commands._common import JsonOpt, console, print_json
@@ -37,13 +38,13 @@ def _fmt(v: Any) -> str:
 
 def metrics_table(metrics: dict[str, Any], title: str) -> Table:
     """A rich table of task metrics."""
-    table = Table(title=title)
+    table = Table(title=escape(title))
     table.add_column("metric")
     table.add_column("value", justify="right")
     table.add_column("note", style="dim")
     for key, value in metrics.items():
         label, note = METRIC_LABELS.get(key, (key, ""))
-        table.add_row(label, _fmt(value), note)
+        table.add_row(escape(label), _fmt(value), escape(note))  # "[s]" would be read as markup
     return table
 
 

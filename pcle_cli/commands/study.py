@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -78,7 +79,7 @@ def print_study(result: dict[str, Any]) -> None:
         t.add_column(SHORT[fw], justify="right")
     t.add_column("ANOVA p (ours / paper)", justify="right")
     for m, (label, unit, _) in METRICS.items():
-        row = [f"{label}" + (f" [{unit}]" if unit else "")]
+        row = [escape(f"{label}" + (f" [{unit}]" if unit else ""))]  # "[s]" would be read as markup
         for fw in FRAMEWORKS:
             s = result["frameworks"][fw][m]
             row.append(f"{_fmt(s['mean'])} ± {_fmt(s['sd'])} / {_fmt(paper[fw].get(m))}")

@@ -6,11 +6,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pcle_cli.atomic import unique_dir
 from pcle_cli.loop import Trial, TrialOptions, write_run
 from pcle_cli.profile import Profile
 from pcle_cli.recorder import read_run
-from pcle_cli.task_metrics import metrics_of_columns
+from pcle_cli.task_metrics import metrics_of_columns, motion_diagnostics
 
 
 def default_run_dir(framework: str, seed: int, parent: str | Path = "runs") -> Path:
@@ -73,12 +75,17 @@ def report_run(run_dir: str | Path) -> dict[str, Any]:
     run = read_run(run_dir)
     prof = run.profile
     tr, fr = run.traj, run.frames
-    metrics = metrics_of_columns(tr, fr, prof.focus.thresholds.t2, 1.0 / prof.loop.control_hz,
-                                 float(run.summary["sim_time_s"])).as_dict()
+    dt_s = 1.0 / prof.loop.control_hz
+    metrics = metrics_of_columns(tr, fr, prof.focus.thresholds.t2, dt_s, float(run.summary["sim_time_s"])).as_dict()
+    tip = np.stack([tr["tip_x_m"], tr["tip_y_m"], tr["tip_z_m"]], axis=1)
+    ttf = metrics.get("time_to_focus_s")
+    diagnostics = motion_diagnostics(tr["t_s"], tip, tr["clearance_m"], dt_s,
+                                     None if ttf is None else float(ttf)).as_dict()
     return {
         "framework": run.summary["framework"],
         "seed": run.summary["seed"],
         "run_dir": str(run.path),
         "metrics": metrics,
         "matches_summary": metrics == run.summary["metrics"],
+        "diagnostics": diagnostics,
     }

@@ -327,10 +327,32 @@ def analyse_records(records: Sequence[dict[str, Any]], users: int) -> dict[str, 
         "trials_done": sum(1 for r in records if r["summary"].get("done")),
         "registrations": len(regs),
         "registration_failures": sum(1 for r in regs if not r["ok"]),
+        "diagnostics": diagnostics(records),
         "orders": {str(u): [r["framework"] for r in sorted((r for r in records if r["info"].get("user") == u),
                                                              key=lambda r: r["info"]["position"])]
                    for u in sorted({r["info"].get("user") for r in records})},
     }
+
+
+def diagnostics(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
+    """Per framework, the mean over trials of :class:`pcle_cli.task_metrics.MotionDiagnostics`.
+
+    Read from the run directories (truth, analysis only: where MS comes from, and the clearance
+    band after the first in-focus frame). A trial whose run directory cannot be read is left out.
+    """
+    from pcle_cli.runs import report_run
+
+    per_fw: dict[str, list[dict[str, Any]]] = {fw: [] for fw in FRAMEWORKS}
+    for rec in records:
+        try:
+            per_fw.setdefault(rec["framework"], []).append(report_run(rec["run_dir"])["diagnostics"])
+        except PcleInputError:
+            continue
+    out: dict[str, dict[str, float | None]] = {}
+    for fw, rows in per_fw.items():
+        keys = rows[0].keys() if rows else ()
+        out[fw] = {k: _r(float(np.nanmean([np.nan if r[k] is None else r[k] for r in rows]))) for k in keys}
+    return out
 
 
 def _side_mm(records: Sequence[dict[str, Any]]) -> float | None:

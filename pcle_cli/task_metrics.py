@@ -116,6 +116,44 @@ def compute_metrics(
     )
 
 
+@dataclass(frozen=True)
+class MotionDiagnostics:
+    """Where MS comes from and how tightly the lens stayed near focus (truth; analysis only).
+
+    ``ms_lateral`` and ``ms_axial`` are :func:`motion_smoothness` of the tip's base-frame (x, y)
+    and z alone (z is the tissue normal near the posterior pole, DESIGN §3), m/s^3. The clearance
+    percentiles [um] cover the trajectory from the first in-focus frame to the end (the whole
+    trajectory when no frame was in focus), so the approach from the start stand-off is left out.
+    """
+
+    ms_lateral: float
+    ms_axial: float
+    clearance_p10_um: float
+    clearance_p50_um: float
+    clearance_p90_um: float
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        """A plain mapping with rounded floats (stable JSON)."""
+        return {k: _round(v) for k, v in asdict(self).items()}
+
+
+def motion_diagnostics(traj_t_s: np.ndarray, traj_tip_p_m: np.ndarray, traj_clearance_m: np.ndarray,
+                       control_dt_s: float, from_t_s: float | None) -> MotionDiagnostics:
+    """:class:`MotionDiagnostics` of a recorded trajectory (``from_t_s``: the first in-focus frame)."""
+    p = np.asarray(traj_tip_p_m, dtype=float).reshape(-1, 3)
+    lateral, axial = p.copy(), p.copy()
+    if p.shape[0]:
+        lateral[:, 2] = p[0, 2]
+        axial[:, :2] = p[0, :2]
+    t = np.asarray(traj_t_s, dtype=float)
+    clr = np.asarray(traj_clearance_m, dtype=float) * 1e6
+    band = clr[t >= from_t_s] if from_t_s is not None else clr
+    band = band[np.isfinite(band)]
+    p10, p50, p90 = (np.percentile(band, [10, 50, 90]) if band.size else (float("nan"),) * 3)
+    return MotionDiagnostics(motion_smoothness(lateral, control_dt_s), motion_smoothness(axial, control_dt_s),
+                             float(p10), float(p50), float(p90))
+
+
 def metrics_of_columns(traj: dict[str, np.ndarray], frames: dict[str, np.ndarray], t2: float,
                        control_dt_s: float, task_time_s: float) -> TaskMetrics:
     """:func:`compute_metrics` on a run's column arrays (``trajectory.csv`` and ``frames.csv`` columns)."""

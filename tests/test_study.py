@@ -110,6 +110,11 @@ def test_tiny_study_end_to_end(tiny_study: tuple[Path, dict]) -> None:
     assert len(data["paper_agreement"]) == len(STUDY_TUKEY_PAIRS)
     assert {"metric", "pair", "ours", "paper", "agrees"} <= set(data["paper_agreement"][0])
     assert (out / "study_boxplots.png").stat().st_size > 10_000
+    diag = data["diagnostics"]
+    assert set(diag) == set(FRAMEWORKS)
+    assert all(set(d) == {"ms_lateral", "ms_axial", "clearance_p10_um", "clearance_p50_um", "clearance_p90_um"}
+               for d in diag.values())
+    assert all(d["clearance_p10_um"] <= d["clearance_p90_um"] for d in diag.values())
     assert (out / "u00" / "teleop" / "COMPLETE").is_file()
     # hybrid time with registration = without + the scan (when the scan produced a model)
     for fw in ("hybrid-cooperative", "hybrid-teleop"):

@@ -46,3 +46,25 @@ def test_compute_metrics_in_focus_and_time_to_focus() -> None:
     assert m.time_to_focus_s == pytest.approx(3 / 60.0)
     assert m.contacts == 0 and m.min_clearance_um == pytest.approx(700.0)
     assert m.as_dict()["mean_cpbd"] is None  # never computed -> null, not NaN
+
+
+def test_motion_diagnostics_split_ms_and_the_clearance_band() -> None:
+    """MS of x-y and z alone, and clearance percentiles after the first in-focus frame."""
+    from pcle_cli.task_metrics import motion_diagnostics, motion_smoothness
+
+    dt = 0.005
+    n = 400
+    t = np.arange(n) * dt
+    p = np.zeros((n, 3))
+    p[:, 0] = np.floor(t * 100e-6 / 1e-6) * 1e-6  # 0.1 mm/s in 1 um steps (every other sample) along x
+    p[:, 2] = 1e-5 * np.sin(2 * np.pi * 2.0 * t)  # a smooth 10 um axial wave
+    clearance = np.where(t < 1.0, 2e-3, 700e-6 + 50e-6 * np.sin(2 * np.pi * t))
+    d = motion_diagnostics(t, p, clearance, dt, from_t_s=1.0)
+    lat_only = p.copy()
+    lat_only[:, 2] = 0.0
+    assert d.ms_lateral == pytest.approx(motion_smoothness(lat_only, dt))
+    assert d.ms_lateral > 10 * d.ms_axial  # the steps dominate, as in the study
+    assert d.ms_axial == pytest.approx((2 * np.pi * 2.0) ** 3 * 1e-5 * 2 / np.pi, rel=0.05)  # mean |z'''|
+    assert 650 < d.clearance_p10_um < d.clearance_p50_um < d.clearance_p90_um < 750  # the approach is left out
+    whole = motion_diagnostics(t, p, clearance, dt, from_t_s=None)
+    assert whole.clearance_p90_um == pytest.approx(2000.0)

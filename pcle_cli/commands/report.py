@@ -25,6 +25,11 @@ METRIC_LABELS: dict[str, tuple[str, str]] = {
     "contact_time_s": ("contact time [s]", ""),
     "peak_lateral_speed_mm_s": ("peak lateral speed [mm/s]", ""),
     "time_to_focus_s": ("time to focus [s]", "first CR >= T2"),
+    "ms_lateral": ("MS of x-y alone [m/s^3]", "truth, analysis only"),
+    "ms_axial": ("MS of z alone [m/s^3]", "truth, analysis only"),
+    "clearance_p10_um": ("clearance, 10th percentile [um]", "after the first in-focus frame"),
+    "clearance_p50_um": ("clearance, median [um]", "after the first in-focus frame"),
+    "clearance_p90_um": ("clearance, 90th percentile [um]", "after the first in-focus frame"),
 }
 
 
@@ -61,3 +66,4 @@ def report(
         return
     console.print(metrics_table(out["metrics"], title=f"{out['framework']} (seed {out['seed']}): {run_dir}"))
     console.print("matches summary.json" if out["matches_summary"] else "[red]differs from summary.json[/red]")
+    console.print(metrics_table(out["diagnostics"], title="diagnostics: where MS comes from, the clearance band"))

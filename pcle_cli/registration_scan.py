@@ -101,9 +101,9 @@ def run_registration(profile: Profile, seed: int, out: Path, *, framework: str =
             covered = trial.progress_fraction()
             raise RegistrationIncomplete(
                 f"registration: the scan covered {100.0 * covered:.0f} % of the region's perimeter in "
-                f"{result_run.sim_time_s:.0f} s and did not finish its lap; a prior fitted to part of the region "
+                f"{result_run.sim_time_s:.3g} s and did not finish its lap; a prior fitted to part of the region "
                 "would extrapolate over the rest, so none is saved. Run it again with more time "
-                f"(--set task.duration_s={2.0 * result_run.sim_time_s:.0f}) or a smaller --region", result_run.sim_time_s)
+                f"(--set task.duration_s={2.0 * result_run.sim_time_s:.3g}) or a smaller --region", result_run.sim_time_s)
         _, frames = trial.recorder.columns()
         t, cr = frames["t_s"], frames["cr"]
         xyz = np.stack([frames["tip_x_m"], frames["tip_y_m"], frames["tip_z_m"]], axis=1)

@@ -124,6 +124,22 @@ def test_tiny_study_end_to_end(tiny_study: tuple[Path, dict]) -> None:
     assert p is None or 0.0 <= p <= 1.0
 
 
+def test_a_refused_registration_runs_on_algorithm_1_and_keeps_its_time(tiny_study: tuple[Path, dict]) -> None:
+    """Hybrid trials whose scan did not finish (1.2 s cap) run without a prior; the scan time counts."""
+    out, _ = tiny_study
+    records = [json.loads(p.read_text()) for p in sorted(out.glob("u*/hybrid-*.trial.json"))]
+    assert len(records) == 4
+    for rec in records:
+        reg = rec["registration"]
+        if reg["ok"]:
+            assert rec["axial"] == "combined" and not rec["prior_missing"]
+        else:
+            assert rec["axial"] == "optimizer" and rec["prior_missing"] and reg["prior"] is None
+            if "did not finish its lap" in reg["error"]:
+                assert reg["time_s"] == pytest.approx(1.2)
+    assert any(not r["registration"]["ok"] and "did not finish its lap" in r["registration"]["error"] for r in records)
+
+
 def _strip(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in ("out", "figures", "timing")}
 

@@ -97,6 +97,17 @@ def print_study(result: dict[str, Any]) -> None:
                   "[green]yes[/]" if r["agrees"] else "[red]no[/]", "same" if r["same_raw_order"] else "reversed",
                   _fmt(r["tukey_p"]))
     console.print(a)
+    diag = result.get("diagnostics") or {}
+    if diag:
+        d = Table(title="diagnostics (truth, analysis only): MS split, clearance band after the first in-focus frame")
+        d.add_column("framework")
+        for col in ("MS x-y [m/s^3]", "MS z [m/s^3]", "clearance p10 / p50 / p90 [um]"):
+            d.add_column(escape(col), justify="right")
+        for fw, row in diag.items():
+            if row:
+                d.add_row(SHORT.get(fw, fw), _fmt(row["ms_lateral"]), _fmt(row["ms_axial"]),
+                          " / ".join(_fmt(row[k]) for k in ("clearance_p10_um", "clearance_p50_um", "clearance_p90_um")))
+        console.print(d)
     n_agree = sum(r["agrees"] for r in result["paper_agreement"])
     console.print(f"agreement: {n_agree}/{len(result['paper_agreement'])} pairs; trials done {result['trials_done']}/"
                   f"{result['trials']}; registration failures {result['registration_failures']}/{result['registrations']}")

@@ -6,13 +6,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from pcle_cli.atomic import unique_dir
 from pcle_cli.loop import Trial, TrialOptions, write_run
 from pcle_cli.profile import Profile
-from pcle_cli.recorder import read_run
-from pcle_cli.task_metrics import metrics_of_columns, motion_diagnostics
+from pcle_cli.recorder import RunData, read_run
+from pcle_cli.task_metrics import diagnostics_of_columns, metrics_of_columns
 
 
 def default_run_dir(framework: str, seed: int, parent: str | Path = "runs") -> Path:
@@ -75,17 +73,19 @@ def report_run(run_dir: str | Path) -> dict[str, Any]:
     run = read_run(run_dir)
     prof = run.profile
     tr, fr = run.traj, run.frames
-    dt_s = 1.0 / prof.loop.control_hz
-    metrics = metrics_of_columns(tr, fr, prof.focus.thresholds.t2, dt_s, float(run.summary["sim_time_s"])).as_dict()
-    tip = np.stack([tr["tip_x_m"], tr["tip_y_m"], tr["tip_z_m"]], axis=1)
-    ttf = metrics.get("time_to_focus_s")
-    diagnostics = motion_diagnostics(tr["t_s"], tip, tr["clearance_m"], dt_s,
-                                     None if ttf is None else float(ttf)).as_dict()
+    metrics = metrics_of_columns(tr, fr, prof.focus.thresholds.t2, 1.0 / prof.loop.control_hz,
+                                 float(run.summary["sim_time_s"])).as_dict()
     return {
         "framework": run.summary["framework"],
         "seed": run.summary["seed"],
         "run_dir": str(run.path),
         "metrics": metrics,
         "matches_summary": metrics == run.summary["metrics"],
-        "diagnostics": diagnostics,
+        "diagnostics": run_diagnostics(run, metrics.get("time_to_focus_s")),
     }
+
+
+def run_diagnostics(run: RunData, time_to_focus_s: float | None) -> dict[str, Any]:
+    """The truth-side :class:`~pcle_cli.task_metrics.MotionDiagnostics` of a run read back."""
+    ttf = None if time_to_focus_s is None else float(time_to_focus_s)
+    return diagnostics_of_columns(run.traj, 1.0 / run.profile.loop.control_hz, ttf).as_dict()

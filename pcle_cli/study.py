@@ -340,14 +340,17 @@ def diagnostics(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, float 
     Read from the run directories (truth, analysis only: where MS comes from, and the clearance
     band after the first in-focus frame). A trial whose run directory cannot be read is left out.
     """
-    from pcle_cli.runs import report_run
+    from pcle_cli.recorder import read_run
+    from pcle_cli.runs import run_diagnostics
 
     per_fw: dict[str, list[dict[str, Any]]] = {fw: [] for fw in FRAMEWORKS}
     for rec in records:
         try:
-            per_fw.setdefault(rec["framework"], []).append(report_run(rec["run_dir"])["diagnostics"])
+            run = read_run(rec["run_dir"])
         except PcleInputError:
             continue
+        # the summary's time to focus (pcle report checks it against the files): no metrics recomputed here
+        per_fw.setdefault(rec["framework"], []).append(run_diagnostics(run, run.summary["metrics"].get("time_to_focus_s")))
     out: dict[str, dict[str, float | None]] = {}
     for fw, rows in per_fw.items():
         keys = rows[0].keys() if rows else ()

@@ -154,9 +154,19 @@ def motion_diagnostics(traj_t_s: np.ndarray, traj_tip_p_m: np.ndarray, traj_clea
                              float(p10), float(p50), float(p90))
 
 
+def _tip_of(traj: dict[str, np.ndarray]) -> np.ndarray:
+    """The tip positions (n, 3) of a trajectory's columns."""
+    return np.stack([traj["tip_x_m"], traj["tip_y_m"], traj["tip_z_m"]], axis=1)
+
+
 def metrics_of_columns(traj: dict[str, np.ndarray], frames: dict[str, np.ndarray], t2: float,
                        control_dt_s: float, task_time_s: float) -> TaskMetrics:
     """:func:`compute_metrics` on a run's column arrays (``trajectory.csv`` and ``frames.csv`` columns)."""
-    tip = np.stack([traj["tip_x_m"], traj["tip_y_m"], traj["tip_z_m"]], axis=1)
-    return compute_metrics(traj["t_s"], tip, traj["clearance_m"], frames["t_s"], frames["cr"],
+    return compute_metrics(traj["t_s"], _tip_of(traj), traj["clearance_m"], frames["t_s"], frames["cr"],
                            frames["cpbd"], frames["mbm"], t2, control_dt_s, task_time_s)
+
+
+def diagnostics_of_columns(traj: dict[str, np.ndarray], control_dt_s: float,
+                           from_t_s: float | None) -> MotionDiagnostics:
+    """:func:`motion_diagnostics` on a run's trajectory columns."""
+    return motion_diagnostics(traj["t_s"], _tip_of(traj), traj["clearance_m"], control_dt_s, from_t_s)

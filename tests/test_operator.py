@@ -19,8 +19,9 @@ FRAME_HZ = 60
 def blur_px(d_um: float) -> float:
     """Synthetic defocus: Gaussian blur sigma [px] growing with the distance from 690 um.
 
-    With the texture below, the visible contrast falls off about as the simulation's imager's
-    does (ln ratio to the peak -0.15 at 600 um, -0.2 at 800 um, -0.45 at 900 um).
+    With the texture below, the operator's default percept (normalised blur) falls off about as
+    on the simulation's imager's frames (-0.6 at 600 um, -0.8 at 800 um, -2 at 900 um from the
+    peak; the simulated imager's: -0.9, -1.3, -3.2).
     """
     return 0.3 + abs(d_um - 690.0) / 150.0
 
@@ -33,7 +34,8 @@ def brightness(d_um: float) -> float:
 def _texture() -> np.ndarray:
     from scipy.ndimage import gaussian_filter
 
-    tex = gaussian_filter(np.random.default_rng(42).random((128, 128)), 2.0, mode="wrap")  # cells of a few px
+    # cells of a few px on the 181 px output grid of the simulated imager
+    tex = gaussian_filter(np.random.default_rng(42).random((181, 181)), 1.0, mode="wrap")
     return 0.5 + (tex - tex.mean()) / tex.std() * 0.15
 
 

@@ -13,7 +13,8 @@ for focus when the image is poor, but moving on at ``patience_fraction`` after
 ``patience_s`` spent slower than that), slowing to the final point. Axial, along the tissue normal the operator
 assumes (+z, looking down the microscope): a dark image means too far (advance, -z), a
 bright one too close (retract, +z), both judged against the brightness of the sharp images
-it has seen; otherwise it climbs perceived sharpness (log visible contrast, :mod:`.vision`;
+it has seen; otherwise it climbs perceived sharpness (a model of human blur perception on the
+displayed frame, :mod:`.vision`;
 its "good" and "poor" levels are learned in :meth:`Operator.familiarise` from its own noisy
 looks at practice frames, ``good_jnd_n`` and ``poor_jnd_n`` Weber fractions below the
 sharpest it saw): keep the
@@ -48,9 +49,6 @@ CLIMB_MARGIN = 0.02
 FOCUS_BRIGHTNESS_TAU_S = 1.0
 #: Interval over which the operator averages sharpness before judging a climbing step [s].
 COMPARE_S = 0.3
-#: Level of perceived sharpness before familiarisation (log visible contrast; replaced by the
-#: learned levels): the visible contrast of a sharp pCLE frame is ~0.1 (ln -2.3).
-PRIOR_BEST_SHARPNESS = math.log(0.1)
 
 
 def _norm2(d: np.ndarray) -> float:
@@ -88,7 +86,8 @@ class HandIntent:
     phase : str
         ``"wait"`` (nothing perceived yet), ``"approach"`` (to the start), ``"track"`` or ``"done"``.
     axial_mode : str
-        ``"advance"`` (dark), ``"retract"`` (bright), ``"climb"`` or ``"idle"``.
+        ``"advance"`` (dark), ``"retract"`` (bright), ``"search"`` (lost focus: in-and-out sweeps),
+        ``"climb"`` or ``"idle"``.
     progress_m : float
         The operator's own estimate of its progress along the path [m].
     """
@@ -170,10 +169,16 @@ class Operator:
         self._acc_sum, self._acc_n = 0.0, 0
         self._t_window: float | None = None
         self._t_turn: float | None = None
+        #: Its own commanded axial hand motion since the start [m] (+: retract), the height
+        #: where the image last looked sharp, and the lost-focus search's reference and depth.
+        self._z_m, self._v_ax_cmd = 0.0, 0.0
+        self._z_sharp_m: float | None = None
+        self._search_ref_m: float | None = None
+        self._search_depth_m = 0.0
         #: The operator's impression of how bright an in-focus image is (starts at the prior).
         self.focus_brightness = cfg.brightness_focus
         #: Its "sharp enough" and "poor" levels of perceived sharpness (learned: familiarise()).
-        self.sharp_good, self.sharp_poor = self._levels(PRIOR_BEST_SHARPNESS)
+        self.sharp_good, self.sharp_poor = self._levels(self.perception.vision.prior_best)
         self._start_xy_m = path.start_xy_m
 
     # ------------------------------------------------------------------ loop helpers
@@ -225,6 +230,8 @@ class Operator:
         trem, trem_v = self.tremor.sample(t_s)
         gain = 1.0 + self.cfg.hand_gain_error * math.exp(-max(t_s, 0.0) / self.cfg.gain_adaptation_tau_s)
         noise = self.motor.sample(t_s)
+        if self._t_last is not None and t_s > self._t_last:
+            self._z_m += self._v_ax_cmd * (t_s - self._t_last)  # the axial command it held since then
         if percept is None:
             self._t_last = t_s
             return HandIntent(t_s, np.zeros(3), np.zeros(3), trem, trem_v, True, False, "wait", "idle", 0.0,
@@ -232,6 +239,7 @@ class Operator:
         sharp = self._update_sharpness(t_s, percept)
         v_lat = self._lateral(t_s, percept, sharp)
         v_ax = self._axial(t_s, percept, sharp) if self.phase != "done" else 0.0
+        self._v_ax_cmd = v_ax
         self._t_last = t_s
         done = self.phase == "done"
         # v_ax * ASSUMED_NORMAL, component by component.
@@ -307,20 +315,24 @@ class Operator:
         cfg = self.cfg
         bright = percept.brightness if percept.has_image else 0.0
         if sharp >= self.sharp_good and percept.has_image:
+            self._z_sharp_m = self._z_m  # where its hand was when the image looked sharp
             # Remember how bright a sharp image looks (a running impression, ~1 s).
             a = 1.0 - math.exp(-max(t_s - (self._t_last or t_s), 0.0) / FOCUS_BRIGHTNESS_TAU_S)
             self.focus_brightness += a * (bright - self.focus_brightness)
         if sharp < self.sharp_good:
-            if bright < cfg.dark_ratio * self.focus_brightness:
+            dark = bright < cfg.dark_ratio * self.focus_brightness
+            glare = bright > cfg.bright_ratio * self.focus_brightness
+            if (dark or glare) and self._search_ref_m is not None and sharp < self.sharp_poor:
+                # A search under way: a dark image ends an outward sweep, a bright one an inward one.
+                self._mode, self._dir = ("advance", -1.0) if dark else ("retract", 1.0)
+                return self._dir * cfg.axial_speed_mm_s * 1e-3
+            if dark:
                 return self._move("advance", -1.0, cfg.axial_speed_mm_s)
-            if bright > cfg.bright_ratio * self.focus_brightness:
+            if glare:
                 return self._move("retract", 1.0, cfg.axial_speed_mm_s)
             if sharp < self.sharp_poor:
-                # Blurry: dimmer than an in-focus image means back-focus (too far), brighter
-                # means front-focus (too close); move at the careful climbing speed.
-                if bright < self.focus_brightness:
-                    return self._move("advance", -1.0, cfg.climb_speed_mm_s)
-                return self._move("retract", 1.0, cfg.climb_speed_mm_s)
+                return self._search(t_s, bright)
+        self._search_reset()
         self._climb(t_s, percept.sharpness)
         fine = smoothstep((sharp - self.sharp_poor) / (self.sharp_good - self.sharp_poor))
         speed = cfg.climb_speed_mm_s * 1e-3 * (1.0 - (1.0 - cfg.climb_min_fraction) * fine)
@@ -329,7 +341,48 @@ class Operator:
     def _move(self, mode: str, direction: float, speed_mm_s: float) -> float:
         self._mode, self._dir = mode, direction
         self._reset_climb()
+        self._search_reset()  # a clear cue of where the tissue is: a search starts afresh after it
         return direction * speed_mm_s * 1e-3
+
+    def _search(self, t_s: float, bright: float) -> float:
+        """Sweep in and out for a lost focus, at the axial speed, around where it was last sharp.
+
+        The operator knows how far it has moved its hand along the normal (its own commanded
+        motion, ``_z_m``; not where the tissue is) and remembers where the image last looked
+        sharp. It sweeps between ``search_max_mm`` above that height (backing off is safe) and
+        ``search_start_mm`` below it, and each time it reaches the lower end without finding
+        the focus it goes ``search_start_mm`` deeper next time, down to ``search_max_mm`` below
+        (cautious deepening: advancing blind risks touching the retina). On the first approach,
+        before any image has looked sharp, the reference is where the search began and the
+        deepening has no floor. The first sweep goes the way the brightness suggests (dimmer
+        than an in-focus image: back-focus, advance; brighter: retract); a dark image ends an
+        outward sweep and a bright one an inward sweep (:meth:`_axial`). The image's brightness
+        varies with the tissue, so it is only a cue; the search ends when the image looks at
+        least "poor" (then :meth:`_climb` takes over).
+        """
+        cfg = self.cfg
+        if self._search_ref_m is None:  # a new search
+            self._mode = "search"
+            self._reset_climb()
+            self._dir = -1.0 if bright < self.focus_brightness else 1.0
+            self._search_ref_m = self._z_sharp_m if self._z_sharp_m is not None else self._z_m
+            self._search_depth_m = cfg.search_start_mm * 1e-3
+        elif self._mode != "search":  # back from a dark or bright image's end of a sweep
+            self._mode = "search"
+        # Deepest excursion: search_max_mm below where it was last sharp; on the first approach
+        # (never sharp yet) it deepens until the image appears or looks bright.
+        deepest_m = cfg.search_max_mm * 1e-3 if self._z_sharp_m is not None else math.inf
+        ref = self._search_ref_m
+        if self._z_m <= ref - self._search_depth_m and self._dir < 0:
+            self._dir = 1.0
+            self._search_depth_m = min(self._search_depth_m + cfg.search_start_mm * 1e-3, deepest_m)
+        elif self._z_m >= ref + cfg.search_max_mm * 1e-3 and self._dir > 0:
+            self._dir = -1.0
+        return self._dir * cfg.axial_speed_mm_s * 1e-3
+
+    def _search_reset(self) -> None:
+        """The image looks at least "poor" again: the search is over."""
+        self._search_ref_m = None
 
     def _reset_climb(self) -> None:
         self._best = None

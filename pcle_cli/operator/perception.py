@@ -2,8 +2,8 @@
 
 The operator sees only what a surgeon sees (DESIGN §2): the pCLE image on the screen and
 the probe tip through the microscope. From the displayed image it forms two impressions at
-most once per ``visual_integration_s`` (one look): sharpness, the log of the image's
-visible contrast through the human contrast sensitivity function (:mod:`.vision`; never
+most once per ``visual_integration_s`` (one look): sharpness, a model of human blur
+perception on the displayed frame (:mod:`.vision`, ``sharpness_model``; never
 the image pipeline's CR, which the operator is handed by the loop's protocol and ignores)
 with a per-participant Weber-fraction noise ``weber_fraction``, and brightness (mean
 intensity of the central field seen with ``brightness_noise``); from the microscope it sees
@@ -21,7 +21,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
-from pcle_cli.operator.vision import CONTRAST_FLOOR, VisibleContrast
+from pcle_cli.operator.vision import sharpness_model
 from pcle_cli.profile import OperatorConfig
 
 T = TypeVar("T")
@@ -35,8 +35,6 @@ BRIGHTNESS_STRIDE = 8
 POSITION_NOISE_TAU_S = 0.1
 #: Most distinct time steps whose Ornstein-Uhlenbeck factors are kept.
 OU_STEPS_KEPT = 256
-#: Perceived sharpness of an empty screen (log visible contrast of a blank frame).
-NO_IMAGE_SHARPNESS = math.log(CONTRAST_FLOOR)
 #: Standard normal draws taken from the perception generator at a time.
 NORMAL_BLOCK = 1024
 
@@ -108,8 +106,8 @@ class Percept:
     t_s : float
         When the scene looked like this (the operator receives it ``reaction_delay_s`` later).
     sharpness : float
-        Perceived sharpness of the pCLE image: log visible contrast with discrimination
-        noise (:mod:`.vision`); :data:`NO_IMAGE_SHARPNESS` without an image.
+        Perceived sharpness of the pCLE image: the log percept of :mod:`.vision` with
+        discrimination noise; the model's floor (``Perception.no_image_sharpness``) without an image.
     brightness : float
         Perceived mean brightness of the image's central field in [0, 1] (noisy).
     tip_xy_m : (2,) array
@@ -143,8 +141,11 @@ class Perception:
         self._line: DelayLine[Percept] = DelayLine(cfg.reaction_delay_s)
         self._frame_key: float | None = None
         self._look_t_s = -math.inf
-        self._impression = (NO_IMAGE_SHARPNESS, 0.0, False)
-        self.vision = VisibleContrast(cfg.display_field_deg)
+        self.vision = sharpness_model(cfg.sharpness_model, cfg.display_field_deg, cfg.blur_split_cpd,
+                                      cfg.normalisation_contrast)
+        #: Perceived sharpness of an empty screen (the model's floor).
+        self.no_image_sharpness = float(self.vision.no_image)
+        self._impression = (self.no_image_sharpness, 0.0, False)
         self._mask: np.ndarray | None = None
         # Flat pixel indices of the central field for frames of _field_shape (see _brightness).
         self._field_shape: tuple[int, ...] | None = None
@@ -224,7 +225,7 @@ class Perception:
         cfg = self.cfg
         t_s = float(t_s)
         if frame is None:
-            self._impression = (NO_IMAGE_SHARPNESS, 0.0, False)
+            self._impression = (self.no_image_sharpness, 0.0, False)
             self._frame_key = None
         elif frame_t_s != self._frame_key and t_s - self._look_t_s >= cfg.visual_integration_s - 1e-9:
             self._frame_key = frame_t_s

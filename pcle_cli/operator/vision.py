@@ -1,10 +1,10 @@
-"""A model of human blur perception: CSF-weighted contrast energy of the displayed image.
+"""Models of human blur perception applied to the displayed image.
 
 The simulated surgeon judges sharpness from the image on the screen, not from the
 controller's score (DESIGN §2, "in kind"). This module shares no code with
 ``pcle_cli/focus/`` (the image pipeline's CR lives in ``focus/cr.py``).
 
-The model is the classic one of image-quality vision science:
+Both models start from the same early vision:
 
 1. the displayed frame is turned into Weber contrast ``c(x) = (L(x) - L̄) / L̄``, the
    luminance normalised by its mean, as in Peli's (1990, JOSA A 7:2032) local band-limited
@@ -12,16 +12,33 @@ The model is the classic one of image-quality vision science:
 2. its spectrum is weighted by the human contrast sensitivity function at the display's
    viewing scale (spatial frequency in cycles per degree of visual angle), the Mannos &
    Sakrison (1974, IEEE Trans. Inf. Theory 20:525) CSF
-   ``A(f) = 2.6 (0.0192 + 0.114 f) exp(-(0.114 f)^1.1)``, peak near 8 c/deg;
-3. the percept is the CSF-weighted RMS contrast (the square root of the weighted contrast
-   energy), the "visible contrast energy" metric of Watson & Ahumada (2005, J. Vis. 5:717),
-   whose logarithm is the quantity human observers discriminate with a Weber fraction.
+   ``A(f) = 2.6 (0.0192 + 0.114 f) exp(-(0.114 f)^1.1)``, peak near 8 c/deg.
 
-Blur removes the high spatial frequencies, where the CSF weights the tissue texture most,
-so the visible contrast energy peaks at focus and falls on either side. It is computed on
-the frame binned to at most ``MAX_PX`` pixels a side (the display and the eye's optics
-pass little above the CSF's high-frequency cut-off anyway) with a Hann window against
-edge leakage.
+They differ in what is read from the weighted spectrum:
+
+- :class:`NormalisedBlur` (the default, ``operator.sharpness_model: normalised-blur``):
+  perceived blur is a judgement of *scale*, not of contrast. Perceived edge blur is nearly
+  independent of contrast (Georgeson, May, Freeman & Hesse 2007, J. Vis. 7(13):7), and the
+  perceived sharpness of natural images follows the relative energy at fine scales, the slope
+  of the amplitude spectrum (Field & Brady 1997, Vision Res. 37:3367; Tadmor & Tolhurst 1994,
+  Vision Res. 34:541). The percept is the visible contrast energy above ``split_cpd``
+  divided by the energy of the two octaves below it plus a semi-saturation constant, the
+  divisive normalisation of contrast gain control (Heeger 1992, Visual Neurosci. 9:181;
+  Foley 1994, JOSA A 11:1710): ``R = E_fine / (sigma^2 + E_coarse)``. A tissue of half the
+  contrast scales both energies by the same factor and leaves ``R`` as it was, while blur
+  removes the fine band first; ``sigma`` (of the order of the contrast detection threshold)
+  makes an image with no visible structure, a dark screen of sensor noise, look blurred
+  rather than fine-grained.
+- :class:`VisibleContrast` (``visible-contrast``, the model of the first round of issue #16):
+  the CSF-weighted RMS contrast, the "visible contrast energy" of Watson & Ahumada (2005,
+  J. Vis. 5:717). It peaks at focus too, but it scales with the tissue's own contrast, so a
+  "sharp enough" level learned on one patch of tissue is not reached on a paler one.
+
+The operator discriminates the natural logarithm of either quantity with a Weber fraction.
+The spectrum is computed on the frame binned to at most ``MAX_PX`` pixels a side (the display
+and the eye's optics pass little above the CSF's high-frequency cut-off anyway), cropped to a
+side whose only prime factors are 2, 3 and 5 (a fast FFT), with a Hann window against edge
+leakage.
 """
 
 from __future__ import annotations
@@ -34,8 +51,18 @@ import numpy as np
 MAX_PX = 256
 #: Floor of the mean luminance in the contrast normalisation (a black screen has no contrast).
 LUMINANCE_FLOOR = 1e-6
-#: Visible contrast below this floors the log percept (a blank screen).
+#: Visible contrast below this floors the log percept of :class:`VisibleContrast` (a blank screen).
 CONTRAST_FLOOR = 1e-4
+#: Normalised fine-to-coarse energy below this floors the log percept of :class:`NormalisedBlur`.
+RATIO_FLOOR = 1e-4
+#: Log percept of :class:`VisibleContrast` the operator expects of a sharp frame before
+#: familiarisation (replaced by the learned levels): a visible contrast of ~0.1.
+VISIBLE_CONTRAST_PRIOR_BEST = math.log(0.1)
+#: Log percept of :class:`NormalisedBlur` expected of a sharp frame before familiarisation: the
+#: fine band holding about half the coarse band's visible energy.
+NORMALISED_BLUR_PRIOR_BEST = 0.5 * math.log(0.5)
+#: Sharpness models by profile name (``operator.sharpness_model``).
+MODELS: tuple[str, ...] = ("normalised-blur", "visible-contrast")
 
 
 def mannos_sakrison_csf(f_cpd: np.ndarray) -> np.ndarray:
@@ -44,8 +71,20 @@ def mannos_sakrison_csf(f_cpd: np.ndarray) -> np.ndarray:
     return 2.6 * (0.0192 + 0.114 * f) * np.exp(-((0.114 * f) ** 1.1))
 
 
-class VisibleContrast:
-    """CSF-weighted RMS contrast of a displayed image (the module's model).
+def _smooth_side(n: int) -> int:
+    """The largest ``m <= n`` whose only prime factors are 2, 3 and 5."""
+    for m in range(n, 0, -1):
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1:
+            return m
+    return 1
+
+
+class _WeightedSpectrum:
+    """CSF-weighted power spectrum of the Weber contrast of a displayed image (shared early vision).
 
     Parameters
     ----------
@@ -57,16 +96,19 @@ class VisibleContrast:
         if not (math.isfinite(display_field_deg) and display_field_deg > 0):
             raise ValueError(f"display_field_deg must be > 0, got {display_field_deg}")
         self.display_field_deg = float(display_field_deg)
-        self._shape: tuple[int, int] | None = None
+        self._in_shape: tuple[int, ...] | None = None
+        self._shape: tuple[int, int] = (0, 0)
         self._weight = np.zeros((0, 0))
+        self._freq = np.zeros((0, 0))
         self._window = np.zeros((0, 0))
         self._norm = 1.0
 
-    def _prepare(self, shape: tuple[int, int]) -> None:
+    def _prepare(self, in_shape: tuple[int, ...], shape: tuple[int, int], field_deg: float) -> None:
         h, w = shape
-        fy = np.fft.fftfreq(h)[:, None] * (h / self.display_field_deg)  # cycles/deg
-        fx = np.fft.rfftfreq(w)[None, :] * (w / self.display_field_deg)
-        csf = mannos_sakrison_csf(np.hypot(fx, fy))
+        fy = np.fft.fftfreq(h)[:, None] * (h / field_deg)  # cycles/deg
+        fx = np.fft.rfftfreq(w)[None, :] * (w / field_deg)
+        freq = np.hypot(fx, fy)
+        csf = mannos_sakrison_csf(freq)
         csf[0, 0] = 0.0  # the mean carries no contrast
         # rfft2 keeps half the spectrum: every column but the first (and the Nyquist one of an
         # even width) stands for two conjugate coefficients.
@@ -74,35 +116,121 @@ class VisibleContrast:
         mult[:, 0] = 1.0
         if w % 2 == 0:
             mult[:, -1] = 1.0
-        self._weight = mult * csf**2
         win = np.hanning(h)[:, None] * np.hanning(w)[None, :]
-        self._window = win
         # Parseval: sum |F|^2 / (h w) = sum x^2; divided by the window's mean power and the pixel count.
         self._norm = 1.0 / (float(np.mean(win**2)) * (h * w) ** 2)
+        self._weight = mult * csf**2
+        self._freq = freq
+        self._window = win
         self._shape = shape
+        self._in_shape = in_shape
+        self._on_prepare()
 
-    @staticmethod
-    def _bin(image: np.ndarray) -> np.ndarray:
+    def _on_prepare(self) -> None:
+        """Hook for the models' per-shape tables (called after the spectrum's are built)."""
+
+    def weighted_power(self, image: np.ndarray) -> np.ndarray:
+        """CSF-weighted power of each (half-plane) spatial frequency, normalised so they sum to the contrast energy."""
         img = np.asarray(image, dtype=np.float64)
+        if img.ndim != 2 or min(img.shape) < 4:
+            raise ValueError(f"a sharpness percept needs a 2-D image of at least 4x4 px, got shape {img.shape}")
+        field_deg = self.display_field_deg  # (a cropped odd row or column of a binned frame is ignored)
         while max(img.shape) > MAX_PX:
             h, w = (img.shape[0] // 2) * 2, (img.shape[1] // 2) * 2
             img = img[:h, :w]
             img = 0.25 * (img[0::2, 0::2] + img[1::2, 0::2] + img[0::2, 1::2] + img[1::2, 1::2])
-        return img
-
-    def __call__(self, image: np.ndarray) -> float:
-        """Visible (CSF-weighted RMS) contrast of ``image``, a 2-D luminance array (>= 0)."""
-        img = self._bin(image)
-        if img.ndim != 2 or min(img.shape) < 4:
-            raise ValueError(f"visible contrast needs a 2-D image of at least 4x4 px, got shape {img.shape}")
-        if self._shape != img.shape:
-            self._prepare(img.shape)
+        if self._in_shape != np.shape(image):
+            h, w = img.shape
+            hs, ws = _smooth_side(h), _smooth_side(w)
+            self._prepare(np.shape(image), (hs, ws), field_deg * ws / w)
+        h, w = self._shape
+        top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
+        img = img[top:top + h, left:left + w]
         mean = float(img.mean())
         c = (img - mean) / max(mean, LUMINANCE_FLOOR)
         spec = np.fft.rfft2(c * self._window)
-        energy = float(np.sum((spec.real**2 + spec.imag**2) * self._weight)) * self._norm
+        return (spec.real**2 + spec.imag**2) * (self._weight * self._norm)
+
+
+class VisibleContrast(_WeightedSpectrum):
+    """CSF-weighted RMS contrast of a displayed image (Watson & Ahumada 2005).
+
+    Parameters
+    ----------
+    display_field_deg
+        Visual angle the displayed image subtends at the operator's eye [deg].
+    """
+
+    #: Log percept of an empty screen.
+    no_image = math.log(CONTRAST_FLOOR)
+    #: Log percept expected of a sharp frame before familiarisation.
+    prior_best = VISIBLE_CONTRAST_PRIOR_BEST
+
+    def __call__(self, image: np.ndarray) -> float:
+        """Visible (CSF-weighted RMS) contrast of ``image``, a 2-D luminance array (>= 0)."""
+        energy = float(np.sum(self.weighted_power(image)))
         return math.sqrt(max(energy, 0.0))
 
     def log_percept(self, image: np.ndarray) -> float:
         """``ln`` of the visible contrast (floored at :data:`CONTRAST_FLOOR`): the discriminated quantity."""
         return math.log(max(self(image), CONTRAST_FLOOR))
+
+
+class NormalisedBlur(_WeightedSpectrum):
+    """Contrast-normalised fine-to-coarse visible contrast energy (the default percept).
+
+    Parameters
+    ----------
+    display_field_deg
+        Visual angle the displayed image subtends at the operator's eye [deg].
+    split_cpd
+        Spatial frequency separating the fine band (above) from the coarse band (the two
+        octaves below) [cycles/deg].
+    normalisation_contrast
+        Semi-saturation contrast ``sigma`` of the divisive normalisation (RMS contrast, 1).
+    """
+
+    #: Log percept of an empty screen.
+    no_image = 0.5 * math.log(RATIO_FLOOR)
+    #: Log percept expected of a sharp frame before familiarisation.
+    prior_best = NORMALISED_BLUR_PRIOR_BEST
+
+    def __init__(self, display_field_deg: float, split_cpd: float, normalisation_contrast: float) -> None:
+        super().__init__(display_field_deg)
+        if not (math.isfinite(split_cpd) and split_cpd > 0):
+            raise ValueError(f"split_cpd must be > 0, got {split_cpd}")
+        if not (math.isfinite(normalisation_contrast) and normalisation_contrast >= 0):
+            raise ValueError(f"normalisation_contrast must be >= 0, got {normalisation_contrast}")
+        self.split_cpd = float(split_cpd)
+        self.sigma2 = float(normalisation_contrast) ** 2
+        self._fine = np.zeros((0, 0), dtype=bool)
+        self._coarse = np.zeros((0, 0), dtype=bool)
+
+    def _on_prepare(self) -> None:
+        f = self._freq
+        self._fine = f >= self.split_cpd
+        self._coarse = (f >= self.split_cpd / 4.0) & (f < self.split_cpd)
+
+    def energies(self, image: np.ndarray) -> tuple[float, float]:
+        """Visible contrast energy of the fine and of the coarse band of ``image``."""
+        power = self.weighted_power(image)
+        return float(np.sum(power[self._fine])), float(np.sum(power[self._coarse]))
+
+    def __call__(self, image: np.ndarray) -> float:
+        """``E_fine / (sigma^2 + E_coarse)`` of ``image``, a 2-D luminance array (>= 0)."""
+        fine, coarse = self.energies(image)
+        return fine / (self.sigma2 + coarse) if self.sigma2 + coarse > 0 else 0.0
+
+    def log_percept(self, image: np.ndarray) -> float:
+        """``ln`` of the normalised fine-to-coarse visible contrast (floored): the discriminated quantity."""
+        return 0.5 * math.log(max(self(image), RATIO_FLOOR))
+
+
+def sharpness_model(name: str, display_field_deg: float, split_cpd: float,
+                    normalisation_contrast: float) -> VisibleContrast | NormalisedBlur:
+    """The percept named ``name`` (one of :data:`MODELS`) at the given viewing scale."""
+    if name == "normalised-blur":
+        return NormalisedBlur(display_field_deg, split_cpd, normalisation_contrast)
+    if name == "visible-contrast":
+        return VisibleContrast(display_field_deg)
+    raise ValueError(f"unknown sharpness model {name!r}; choose one of {', '.join(MODELS)}")

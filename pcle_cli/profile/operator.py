@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from typing import Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
@@ -31,6 +32,15 @@ class OperatorConfig(Section):
     #: Axial hill-climbing speed on sharpness [mm/s]: the 200 um focus range (paper §I)
     #: crossed in ~2 s; with the reaction delay this gives ~20 um over-correction.
     climb_speed_mm_s: float = Field(0.1, gt=0, le=2.0)
+    #: Lost focus (the image blurry, its brightness no clear cue) the operator sweeps in and out,
+    #: at axial_speed_mm_s, reversing after this axial excursion of its own commanded motion
+    #: [mm] and doubling it at each reversal (assumption: the first sweep spans the pCLE's
+    #: ~200 um focus range, paper §I).
+    search_start_mm: float = Field(0.2, gt=0, le=5.0)
+    #: Largest sweep of that search [mm] (assumption: four focus ranges, well inside the
+    #: ~0.7 mm stand-off of the focal plane so that a sweep from focus does not reach the tissue
+    #: by itself).
+    search_max_mm: float = Field(0.8, gt=0, le=10.0)
     #: Fraction of climb_speed_mm_s kept when the image already looks sharp (fine adjustment).
     climb_min_fraction: float = Field(0.25, ge=0, le=1)
     #: Physiological tremor, RMS per axis of the band-limited part [um] (Riviere 1997: 49 um;
@@ -46,16 +56,32 @@ class OperatorConfig(Section):
     #: Visual reaction delay [s]: simple visual reaction time ~0.15-0.25 s (Woods et al. 2015,
     #: Front. Hum. Neurosci. 9:131); visuomotor tracking delay ~0.2 s (Miall et al. 1993).
     reaction_delay_s: float = Field(0.2, ge=0, le=1.0)
-    #: Human blur perception (operator/vision.py): the operator's sharpness impression is the
-    #: log of the CSF-weighted RMS contrast of the displayed frame (Mannos & Sakrison 1974 CSF;
-    #: visible contrast energy, Watson & Ahumada 2005, J. Vis. 5:717; Weber contrast as in
-    #: Peli 1990, JOSA A 7:2032). Visual angle of the displayed pCLE image [deg]: assumption, a
+    #: Human blur perception (operator/vision.py). ``normalised-blur`` (default): perceived
+    #: sharpness is the CSF-weighted contrast energy above ``blur_split_cpd`` divided by that of
+    #: the two octaves below plus ``normalisation_contrast``^2 (divisive normalisation, Heeger
+    #: 1992, Visual Neurosci. 9:181), which leaves it nearly independent of the tissue's own
+    #: contrast, as perceived blur is (Georgeson et al. 2007, J. Vis. 7(13):7; Field & Brady
+    #: 1997, Vision Res. 37:3367). ``visible-contrast``: the CSF-weighted RMS contrast (Watson &
+    #: Ahumada 2005, J. Vis. 5:717), which scales with the tissue's contrast (the first model of
+    #: issue #16, kept for comparison). CSF: Mannos & Sakrison 1974; Weber contrast as in Peli
+    #: 1990, JOSA A 7:2032.
+    sharpness_model: Literal["normalised-blur", "visible-contrast"] = "normalised-blur"
+    #: Fine/coarse split of the normalised-blur percept [cycles/deg]. Assumption: where the
+    #: in-focus retinal texture's visible energy lies on the display (2-6 c/deg at 14 deg); the
+    #: coarse band is the two octaves below, above the field-of-view's own vignette (< 0.6 c/deg).
+    blur_split_cpd: float = Field(2.5, gt=0, le=30.0)
+    #: Semi-saturation RMS contrast of the normalisation [1]. Assumption: of the order of the
+    #: contrast detection threshold, 0.3-1 % at the CSF's peak (Campbell & Robson 1968, J.
+    #: Physiol. 197:551); a semi-saturation near threshold as in Foley 1994, JOSA A 11:1710.
+    normalisation_contrast: float = Field(0.01, ge=0, le=0.5)
+    #: Visual angle of the displayed pCLE image [deg]: assumption, a
     #: ~15 cm wide image on the monitor viewed from ~60 cm.
     display_field_deg: float = Field(14.0, gt=0, le=90.0)
-    #: Discrimination noise: SD of one look's log visible contrast (a Weber fraction on
-    #: contrast). Suprathreshold contrast discrimination thresholds are of the order of
+    #: Discrimination noise: SD of one look's log percept (a Weber fraction on the perceived
+    #: quantity). Suprathreshold contrast discrimination thresholds are of the order of
     #: 10-20 % of the pedestal contrast (Legge & Foley 1980, JOSA 70:1458; Legge 1981, Vision
-    #: Res. 21:457); assumption within that range. Drawn per participant (population.py).
+    #: Res. 21:457), blur discrimination thresholds 10-30 % of the pedestal blur (Watson &
+    #: Ahumada 2011, J. Vis. 11(5):10); assumption within those ranges. Drawn per participant (population.py).
     weber_fraction: float = Field(0.15, gt=0, le=1.0)
     #: Temporal integration of one look [s]: a new, independent impression at most this often
     #: (Bloch's law, ~0.1 s; Watson 1986, Handbook of Perception and Human Performance, ch. 6).
@@ -145,6 +171,14 @@ class OperatorConfig(Section):
         good = info.data.get("good_jnd_n")
         if good is not None and not v > good:
             raise ValueError(f"must be above good_jnd_n ({good}): poor is further below the best seen, got {v}")
+        return v
+
+    @field_validator("search_max_mm")
+    @classmethod
+    def _search_max_above_start(cls, v: float, info: ValidationInfo) -> float:
+        start = info.data.get("search_start_mm")
+        if start is not None and v < start:
+            raise ValueError(f"must be at least search_start_mm ({start}), got {v}")
         return v
 
     @field_validator("practice_clearances_um")

@@ -38,7 +38,7 @@ KINDS: tuple[Kind, ...] = ("literature", "paper-calibration", "assumption")
 SECTIONS: tuple[str, ...] = ("operator", "task", "imaging", "tissue", "patient", "eye", "robot")
 #: Modules whose public upper-case numeric constants must have an entry (or be in NOT_PARAMETERS).
 CONSTANT_MODULES: tuple[str, ...] = (
-    "pcle_cli.operator.model", "pcle_cli.operator.perception", "pcle_cli.operator.tremor",
+    "pcle_cli.operator.model", "pcle_cli.operator.perception", "pcle_cli.operator.vision", "pcle_cli.operator.tremor",
     "pcle_cli.operator.path", "pcle_cli.operator.hand", "pcle_cli.operator.population",
     "pcle_cli.sim.imaging", "pcle_cli.sim.texture", "pcle_cli.sim.tissue", "pcle_cli.sim.patient",
 )
@@ -118,9 +118,21 @@ SOURCES: dict[str, Source] = {
     "operator.reaction_delay_s": lit("Woods et al. 2015, Front. Hum. Neurosci. 9:131: simple visual reaction time "
                                      "0.15-0.25 s; Miall et al. 1993: visuomotor tracking delay ~0.2 s"),
     # perceived sharpness (issue #16: operator/vision.py, a model of the displayed image, not CR)
+    "operator.sharpness_model": asm("which model of human blur perception the operator applies to the displayed "
+                                    "frame; normalised-blur: contrast-normalised fine-to-coarse visible energy "
+                                    "(Heeger 1992 normalisation; perceived blur nearly contrast-invariant, Georgeson "
+                                    "et al. 2007, J. Vis. 7(13):7; Field & Brady 1997, Vision Res. 37:3367)",
+                                    unit="name", varies=False),
+    "operator.blur_split_cpd": asm("fine/coarse split where the in-focus retinal texture's visible energy lies on "
+                                   "the display (2-6 c/deg at 14 deg); the coarse band is the two octaves below",
+                                   unit="cycles/deg", span=(2.0, 3.0)),
+    "operator.normalisation_contrast": asm("semi-saturation contrast of the normalisation, of the order of the "
+                                           "contrast detection threshold (0.3-1 %: Campbell & Robson 1968, J. Physiol. "
+                                           "197:551; Foley 1994, JOSA A 11:1710)", unit="RMS contrast",
+                                           span=(0.003, 0.03)),
     "operator.display_field_deg": asm("visual angle of the displayed pCLE image: a ~15 cm wide image on the monitor "
                                       "viewed from ~60 cm", unit="deg"),
-    "operator.weber_fraction": asm("SD of one look's log visible contrast; suprathreshold contrast discrimination "
+    "operator.weber_fraction": asm("SD of one look's log percept; suprathreshold contrast discrimination "
                                    "thresholds are 10-20 % of the pedestal (Legge & Foley 1980, JOSA 70:1458; Legge "
                                    "1981, Vision Res. 21:457): a value within that range", unit="log units",
                                    span=(0.08, 0.3)),
@@ -152,6 +164,10 @@ SOURCES: dict[str, Source] = {
                                      unit="1 (full scale)"),
     "operator.position_noise_um": asm("tip position seen through the microscope: surgical microscopes resolve "
                                       "~10-20 um and vernier localisation is of that order"),
+    "operator.search_start_mm": asm("lost focus, the operator sweeps in and out; the first sweep spans the pCLE's "
+                                    "~200 um focus range (paper §I)", span=(0.1, 0.4)),
+    "operator.search_max_mm": asm("largest in-and-out sweep: four focus ranges, inside the ~0.7 mm stand-off of the "
+                                  "focal plane", span=(0.4, 1.6)),
     "operator.dark_ratio": asm("back-focus dims the image (paper §I, probe-view figure); that the operator calls a "
                                "blurry image dark below half the in-focus brightness has no source", span=(0.3, 0.7)),
     "operator.bright_ratio": asm("front-focus brightens the image (paper §I, probe-view figure); that the operator "
@@ -298,12 +314,18 @@ SOURCES: dict[str, Source] = {
     "pcle_cli.operator.population.SPREADS[drift_um]": lit("as tremor: " + _MACLACHLAN, unit="cv"),
     "pcle_cli.operator.population.SPREADS[reaction_delay_s]": lit("between-subject SD of simple visual reaction time, "
                                                                   "~20-30 ms: Woods et al. 2015", unit="s (SD)"),
-    "pcle_cli.operator.model.PRIOR_BEST_SHARPNESS": asm("perceived sharpness the operator expects before "
-                                                        "familiarisation (replaced by the learned levels): the visible "
-                                                        "contrast of a sharp pCLE frame, ~0.1", unit="log visible contrast"),
-    "pcle_cli.operator.perception.NO_IMAGE_SHARPNESS": asm("perceived sharpness of an empty screen: the contrast floor "
-                                                           "of the vision model", unit="log visible contrast",
-                                                           varies=False),
+    "pcle_cli.operator.vision.VISIBLE_CONTRAST_PRIOR_BEST": asm("perceived sharpness the operator expects before "
+                                                                "familiarisation (replaced by the learned levels): "
+                                                                "the visible contrast of a sharp pCLE frame, ~0.1",
+                                                                unit="log visible contrast"),
+    "pcle_cli.operator.vision.NORMALISED_BLUR_PRIOR_BEST": asm("as VISIBLE_CONTRAST_PRIOR_BEST for the normalised-blur "
+                                                               "percept: the fine band of a sharp frame holding about "
+                                                               "half the coarse band's visible energy",
+                                                               unit="0.5 ln ratio"),
+    "pcle_cli.operator.vision.CONTRAST_FLOOR": asm("perceived sharpness of an empty screen: the floor of the visible-"
+                                                   "contrast percept", unit="RMS contrast", varies=False),
+    "pcle_cli.operator.vision.RATIO_FLOOR": asm("perceived sharpness of an empty screen: the floor of the normalised-"
+                                                "blur percept", unit="energy ratio", varies=False),
     "pcle_cli.operator.population.SPREADS[weber_fraction]": lit("contrast-discrimination thresholds differ by tens of "
                                                                 "percent between observers: Legge & Foley 1980",
                                                                 unit="cv"),
@@ -321,6 +343,8 @@ SOURCES: dict[str, Source] = {
 
 #: Public constants of :data:`CONSTANT_MODULES` that do not change what is simulated, with the reason.
 NOT_PARAMETERS: dict[str, str] = {
+    "pcle_cli.operator.vision.MAX_PX": "resolution the spectrum is computed at (2x2 binning of larger frames)",
+    "pcle_cli.operator.vision.LUMINANCE_FLOOR": "numerical guard of the contrast normalisation (a black screen)",
     "pcle_cli.operator.perception.BRIGHTNESS_STRIDE": "pixel stride of the brightness estimate (sampling of a mean)",
     "pcle_cli.operator.perception.OU_STEPS_KEPT": "cache size of Ornstein-Uhlenbeck factors",
     "pcle_cli.operator.perception.NORMAL_BLOCK": "block size of pre-drawn normal variates",

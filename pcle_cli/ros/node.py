@@ -174,6 +174,19 @@ class RosNode:
         self._subs: list[Any] = []
         self._pubs: dict[str, tuple[Any, str]] = {}
         self._wake: dict[str, threading.Condition] = {}
+        #: The latest message of every subscribed topic (type, message), for a bag attached later.
+        self._latest: dict[str, tuple[str, Any]] = {}
+
+    def attach_bag(self, bag: Any) -> None:
+        """Record into ``bag`` from now on, starting with the latest message of every subscribed topic.
+
+        A latched topic (the clutch pedal's state, the MTM's operating state) may have sent its
+        only message before recording starts; the bag then holds that state, stamped now.
+        """
+        t_ns = self.now_ns()
+        for topic, (msgtype, msg) in sorted(dict(self._latest).items()):  # a copy: callbacks run meanwhile
+            bag.write_raw(topic, msgtype, t_ns, serialize(msg))
+        self.bag = bag
 
     # ------------------------------------------------------------------ time
 
@@ -205,6 +218,7 @@ class RosNode:
 
         def _cb(msg: Any) -> None:
             recv = self.now_ns()
+            self._latest[topic] = (msgtype, msg)
             bag = self.bag
             if bag is not None:
                 bag.write_raw(topic, msgtype, recv, serialize(msg))

@@ -384,7 +384,7 @@ class RosRun:
         if self.bag is not None:
             self.bag.write_text(PROFILE_TOPIC, node.now_ns(), yaml.safe_dump(profile_to_dict(self.profile), sort_keys=False))
             self._bag_meta(node.now_ns())
-            node.bag = self.bag
+            node.attach_bag(self.bag)
         if self.lateral == "teleop" and self.ros_cfg.mtm_haptics:
             node.publish(self._topic("mtm_body_cf_absolute"), msg_class("std_msgs/Bool")(True))
         dt = self.control_dt_s

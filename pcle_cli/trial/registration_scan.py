@@ -82,8 +82,9 @@ def compare_with_truth(model: QuadricModel, trial: Trial, n_grid: int = 41) -> T
 
 
 #: Margin on the estimated scan time in the advice of an unfinished scan (assumption: the scan
-#: slows down by up to a few tens of per cent where the focus is lost along the lap).
-LAP_ADVICE_MARGIN = 1.3
+#: slows down where the image looks less than sharp to the operator; with the normalised-blur
+#: percept the operator keeps about two thirds of its speed on the hybrids' focus, so 1.6).
+LAP_ADVICE_MARGIN = 1.6
 
 
 def lap_time_advice_s(elapsed_s: float, covered: float, length_m: float, speed_m_s: float) -> float:

@@ -35,7 +35,8 @@ from pcle_cli.errors import OutputPathError
 COMPLETE_MARKER = "COMPLETE"
 
 #: Names that mark a folder as written by pcle (``--force`` replaces only such folders).
-PCLE_OUTPUT_NAMES: frozenset[str] = frozenset({COMPLETE_MARKER, "study.json", "experiment.json", "sweep.csv"})
+PCLE_OUTPUT_NAMES: frozenset[str] = frozenset({COMPLETE_MARKER, "study.json", "experiment.json", "sweep.csv",
+                                                "sensitivity.json"})
 #: How deep :func:`looks_like_pcle_output` looks for those names (a study: study/u00/teleop/COMPLETE).
 _PCLE_OUTPUT_DEPTH = 3
 

@@ -203,6 +203,13 @@ def test_tiny_sensitivity_end_to_end_resume_and_reanalysis(cli, tmp_path: Path) 
     # a different design into the same folder is refused, in one line, before anything runs
     other = cli("sensitivity", "--users", "2", "--seeds", "4", "--out", str(out), *TINY)
     assert other.exit_code == 2 and "different sensitivity run" in other.output
+    # ...and replaced with --force: the old studies are gone, the new design's are there
+    forced = cli("sensitivity", "--users", "2", "--seeds", "4", "--jobs", "1", "--out", str(out), *TINY,
+                 "--duration", "0.8", "--force", "--json")
+    assert forced.exit_code == 0, forced.output
+    assert json.loads(forced.stdout)["studies"] == 1
+    assert sorted(p.name for p in out.glob("p*-s*")) == ["p00-s4"]
+    assert not list(tmp_path.glob(".old-*"))  # the moved-aside old folder is deleted after success
 
 
 def test_bad_input_is_one_line_before_any_work(cli, tmp_path: Path) -> None:

@@ -35,6 +35,9 @@ def sensitivity(
     scheduler: SchedulerOpt = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the studies, table, tornado plots and result JSON; "
                                                     "the same command into the same folder resumes it.")] = Path("runs/sensitivity"),
+    force: Annotated[bool, typer.Option("--force", help="Replace a non-empty --out that pcle wrote (another design, or "
+                                        "an earlier run of this one) instead of resuming it; an interrupted run puts the "
+                                        "old folder back.")] = False,
     reanalyse: Annotated[Path | None, typer.Option("--reanalyse", "--from", help="Recompute table and plots from an existing sensitivity folder; no simulation.")] = None,
     results_md: Annotated[Path | None, typer.Option("--results-md", help="Also replace the generated results block "
                                                     "of this Markdown page (e.g. docs/results.md).")] = None,
@@ -68,7 +71,12 @@ def sensitivity(
                                sample_seed=sample_seed, seeds=seeds, vary_seeds=vary_seeds, users=users, out=out,
                                side_mm=side_mm, duration=duration, start_clearance_um=start_clearance_um,
                                profile=profile, sets=sets or [])
-        with runner_from_options(jobs, cluster, scheduler) as runner, \
+        from contextlib import nullcontext
+
+        from pcle_cli.atomic import check_output_dir
+
+        target = check_output_dir(out, force=True) if force else nullcontext(out)
+        with target, runner_from_options(jobs, cluster, scheduler) as runner, \
                 Progress(TextColumn("[bold]sensitivity"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
                          TimeElapsedColumn(), console=err_console, disable=json_out, transient=True) as progress:
             opts = SensitivityOptions(users=users, seeds=seed_list, jobs=jobs, out=out, vary_seeds=vary_seeds, runner=runner)

@@ -36,6 +36,7 @@ import numpy as np
 
 from pcle_cli.atomic import write_text_atomic
 from pcle_cli.errors import JobsFailed, PcleInputError
+from pcle_cli.plots import pyplot, save_figure
 from pcle_cli.profile import Profile, profile_to_dict
 from pcle_cli.studies.study import SHORT, Job, dispatch, read_manifest
 
@@ -285,15 +286,6 @@ def _same_lateral(pair: str) -> bool:
 # --------------------------------------------------------------------------- figures
 
 
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def sampled_frames(run_dir: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The 1.5 Hz frames of a run directory with their times and CR (from frames.csv)."""
     from pcle_cli.trial.recorder import read_run
@@ -318,7 +310,7 @@ def montage_window(t_sets: Sequence[np.ndarray], start_s: float) -> list[np.ndar
 
 def montage(records: Sequence[dict[str, Any]], path: Path, window_start_s: float | None = None) -> Path:
     """Experiment 1's figure: two rows (manual, hybrid teleop) of 1.5 Hz frames, CR under each."""
-    plt = _plt()
+    plt = pyplot()
     runs = [(rec["info"]["name"], rec, *sampled_frames(rec["run_dir"])) for rec in records]
     if window_start_s is None:  # when both runs have reached focus (or the later of those that did)
         ttf = [rec["summary"]["metrics"].get("time_to_focus_s") for rec in records]
@@ -346,17 +338,14 @@ def montage(records: Sequence[dict[str, Any]], path: Path, window_start_s: float
     first = min(starts, default=window_start_s)
     moved = " (the runs end too soon for a later start)" if first < window_start_s - 1e-6 else ""
     fig.suptitle(f"frames sub-sampled at 1.5 Hz from t = {first:.1f} s{moved}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def exp2_bars(rows: dict[str, dict[str, Any]], path: Path) -> Path:
     """Experiment 2's figure: mean CR and in-focus % per axial variant, ours beside the paper's."""
     from pcle_cli.studies.paper_values import EXP2
 
-    plt = _plt()
+    plt = pyplot()
     names = ["optimizer", "prior", "combined"]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     x = np.arange(len(names))
@@ -368,15 +357,12 @@ def exp2_bars(rows: dict[str, dict[str, Any]], path: Path) -> Path:
         ax.set_title(label)
         ax.legend(fontsize=8)
     fig.suptitle("experiment 2: axial controllers in hybrid teleoperation")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def latency_plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     """Experiment ``latency``'s figure: in-focus % and mean CR against latency, per framework and rule."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.6))
     styles = {"after-step": "-", "printed": "--"}
     colors = {"hybrid-teleop": "tab:blue", "hybrid-cooperative": "tab:orange"}
@@ -395,17 +381,14 @@ def latency_plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
         ax.set_title(label)
         ax.legend(fontsize=7)
     fig.suptitle("auto-focus under acquisition latency: step judged after it was carried out vs as printed")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def exp3_paths(records: Sequence[dict[str, Any]], path: Path) -> Path:
     """Experiment 3's figure: 3-D tip paths, (a) cooperative vs hybrid, (b) teleop vs hybrid."""
     from pcle_cli.trial.recorder import read_run
 
-    plt = _plt()
+    plt = pyplot()
     by = {rec["info"]["name"]: rec for rec in records}
     fig = plt.figure(figsize=(11, 4.8))
     for k, pair in enumerate((("cooperative", "hybrid-cooperative"), ("teleop", "hybrid-teleop"))):
@@ -420,7 +403,4 @@ def exp3_paths(records: Sequence[dict[str, Any]], path: Path) -> Path:
         ax.set_title(f"({'ab'[k]}) {SHORT[pair[0]]} vs {SHORT[pair[1]]}")
         ax.legend(fontsize=7, loc="upper left")
     fig.suptitle("experiment 3: probe tip paths, orientation locked")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -49,6 +49,7 @@ from pydantic import BaseModel
 
 from pcle_cli.atomic import is_complete, write_text_atomic
 from pcle_cli.errors import ConfigError, PcleInputError
+from pcle_cli.plots import pyplot, save_figure
 from pcle_cli.profile import Profile, build_profile, deep_merge, dotted_to_nested, profile_to_dict
 from pcle_cli.profile.base import field_bounds
 
@@ -822,11 +823,9 @@ def _rows_for(result: Mapping[str, Any], pair: Mapping[str, Any]) -> list[tuple[
 
 def tornado_plots(result: Mapping[str, Any], out: Path) -> dict[str, Path]:
     """One tornado figure per metric (a panel per paper pair): the effect's range over each parameter."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
+
+    plt = pyplot()
 
     from pcle_cli.studies.study import METRICS, SHORT
 
@@ -866,8 +865,5 @@ def tornado_plots(result: Mapping[str, Any], out: Path) -> dict[str, Path]:
         fig.legend(handles=handles, loc="upper right", fontsize=7, ncol=4)
         fig.suptitle(f"sensitivity of the {label} pairs", fontsize=10, x=0.02, ha="left")
         fig.tight_layout(rect=(0, 0, 1, 0.97))
-        path = out / f"tornado_{metric}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths[metric] = path
+        paths[metric] = save_figure(fig, out / f"tornado_{metric}.png", tight=False)
     return paths

@@ -34,6 +34,7 @@ import numpy as np
 
 from pcle_cli.atomic import write_text_atomic
 from pcle_cli.errors import JobsFailed, PcleInputError
+from pcle_cli.plots import pyplot, save_figure
 from pcle_cli.profile import Profile, build_profile, profile_to_dict
 
 #: The study's frameworks, in the order of the paper's tables.
@@ -599,12 +600,9 @@ def _side_mm(records: Sequence[dict[str, Any]]) -> float | None:
 
 def boxplots(records: Sequence[dict[str, Any]], path: Path) -> Path:
     """The paper's result figure: 2x3 boxplots of the six metrics, with the paper's means where comparable."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from pcle_cli.studies.paper_values import STUDY_MEANS
+
+    plt = pyplot()
 
     table = metric_table(records, FRAMEWORKS)
     paper_task = _side_mm(records) == 3.0  # the paper's times are for the 3 mm triangle
@@ -626,10 +624,7 @@ def boxplots(records: Sequence[dict[str, Any]], path: Path) -> Path:
                     ms=5, label="paper mean")
             ax.legend(fontsize=7)
     fig.suptitle(f"simulated user study: {len({r['info'].get('user') for r in records})} participants")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------- entry points

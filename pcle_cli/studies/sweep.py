@@ -24,6 +24,7 @@ import numpy as np
 
 from pcle_cli.errors import ConfigError, ImageError
 from pcle_cli.focus.cr import cr
+from pcle_cli.plots import pyplot, save_figure
 from pcle_cli.profile import Profile
 from pcle_cli.sim.imaging import PcleImager
 
@@ -238,11 +239,7 @@ def write_csv(result: SweepResult, path: Path) -> None:
 
 def write_plots(result: SweepResult, folder: Path) -> list[Path]:
     """The six metrics against distance, and CR with T1/T2, the optimum and the regions."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     d = result.distance_mm
     names = list(result.metrics)
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
@@ -255,10 +252,7 @@ def write_plots(result: SweepResult, folder: Path) -> list[Path]:
         ax.axvline(result.focus_mm, ls="--", color="k", lw=0.8)
         ax.set_title(name)
         ax.set_xlabel("probe-to-tissue distance (mm)")
-    fig.tight_layout()
-    p1 = folder / "metrics_vs_distance.png"
-    fig.savefig(p1, dpi=110)
-    plt.close(fig)
+    p1 = save_figure(fig, folder / "metrics_vs_distance.png")
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     c = result.cr
@@ -276,10 +270,7 @@ def write_plots(result: SweepResult, folder: Path) -> list[Path]:
     ax.set_ylabel("CR")
     ax.set_ylim(0, 1)
     ax.legend(loc="center right", fontsize=8)
-    fig.tight_layout()
-    p2 = folder / "cr_vs_distance.png"
-    fig.savefig(p2, dpi=110)
-    plt.close(fig)
+    p2 = save_figure(fig, folder / "cr_vs_distance.png")
     return [p1, p2]
 
 

@@ -10,7 +10,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from pcle_cli.commands._common import (ClusterOpt, JobsOpt, JsonOpt, ProfileOpt, SchedulerOpt, SetOpt, console,
+from pcle_cli.commands._common import (ClusterOpt, ForceOpt, JobsOpt, JsonOpt, ProfileOpt, SchedulerOpt, SetOpt, console,
                                        err_console, print_json, resolve_profile, runner_from_options)
 from pcle_cli.commands.study import DurationOpt, SideOpt, StartOpt, task_overrides
 
@@ -35,9 +35,7 @@ def sensitivity(
     scheduler: SchedulerOpt = None,
     out: Annotated[Path, typer.Option("--out", help="Folder for the studies, table, tornado plots and result JSON; "
                                                     "the same command into the same folder resumes it.")] = Path("runs/sensitivity"),
-    force: Annotated[bool, typer.Option("--force", help="Replace a non-empty --out that pcle wrote (another design, or "
-                                        "an earlier run of this one) instead of resuming it; an interrupted run puts the "
-                                        "old folder back.")] = False,
+    force: ForceOpt = False,
     reanalyse: Annotated[Path | None, typer.Option("--reanalyse", "--from", help="Recompute table and plots from an existing sensitivity folder; no simulation.")] = None,
     results_md: Annotated[Path | None, typer.Option("--results-md", help="Also replace the generated results block "
                                                     "of this Markdown page (e.g. docs/results.md).")] = None,
@@ -53,7 +51,8 @@ def sensitivity(
     Every point of the design is a whole study (USERS participants x 4 frameworks) at every
     seed. A pair's verdict is robust when it is the same in every study; seed-stable when the
     baseline gives it at every seed. Writes every study folder, sensitivity_table.md, one
-    tornado plot per metric and sensitivity_result.json under --out.
+    tornado plot per metric and sensitivity_result.json under --out. The same command into the
+    same --out resumes it; --force starts it afresh there instead.
     """
     from pcle_cli.studies.sensitivity import (SensitivityOptions, make_design, parse_seeds, parse_vary,
                                               reanalyse as do_reanalyse, run_sensitivity)

@@ -490,16 +490,10 @@ def analyse_folder(out: Path, results_md: Path | None = None) -> dict[str, Any]:
     first seed) and, with ``results_md``, replaces that page's generated block with it.
     """
     from pcle_cli.studies.study import reanalyse as study_reanalyse
-    from pcle_cli.studies.study import MANIFEST as STUDY_MANIFEST, agreement_of, read_manifest
+    from pcle_cli.studies.study import MANIFEST as STUDY_MANIFEST, agreement_of, load_json_manifest, read_manifest
 
     out = Path(out)
-    mpath = out / MANIFEST
-    if not mpath.is_file():
-        raise PcleInputError(f"{out}: no {MANIFEST}; give a folder written by 'pcle sensitivity --out DIR'")
-    try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
-    except ValueError as exc:
-        raise PcleInputError(f"{mpath}: not valid JSON ({exc})") from None
+    manifest = load_json_manifest(out, MANIFEST, "give a folder written by 'pcle sensitivity --out DIR'")
     design = Design(manifest["kind"], {k: tuple(v) for k, v in manifest["parameters"].items()},
                     tuple(Point(p["label"], tuple(p["overrides"].items())) for p in manifest["points"]))
     base = build_profile(manifest["profile"])

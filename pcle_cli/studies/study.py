@@ -698,6 +698,17 @@ def write_manifest(out: Path, opts: StudyOptions, profile_name: str, jobs: Seque
     return write_text_atomic(Path(out) / MANIFEST, json.dumps(manifest, indent=2) + "\n")
 
 
+def load_json_manifest(folder: Path, name: str, hint: str) -> dict[str, Any]:
+    """The JSON object ``folder/name``; a missing or unreadable one is one :class:`PcleInputError` line (with ``hint``)."""
+    mpath = folder / name
+    if not mpath.is_file():
+        raise PcleInputError(f"{folder}: no {name}; {hint}")
+    try:
+        return json.loads(mpath.read_text(encoding="utf-8"))
+    except ValueError as exc:
+        raise PcleInputError(f"{mpath}: not valid JSON ({exc})") from None
+
+
 def read_manifest(folder: Path, name: str, hint: str,
                   run_dir_of: Callable[[dict[str, Any]], Path]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Read ``folder/name`` and its trial records (sorted by key) for a re-analysis.
@@ -705,13 +716,7 @@ def read_manifest(folder: Path, name: str, hint: str,
     A record whose run directory is gone (the folder moved, or ``--out`` was relative to another
     directory) is pointed at ``run_dir_of(record)`` instead.
     """
-    mpath = folder / name
-    if not mpath.is_file():
-        raise PcleInputError(f"{folder}: no {name}; {hint}")
-    try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
-    except ValueError as exc:
-        raise PcleInputError(f"{mpath}: not valid JSON ({exc})") from None
+    manifest = load_json_manifest(folder, name, hint)
     records = sorted((read_record(folder / p) for p in manifest["records"]), key=lambda r: tuple(r["key"]))
     for rec in records:
         if not Path(rec["run_dir"]).is_dir():

@@ -82,8 +82,9 @@ def compare_with_truth(model: QuadricModel, trial: Trial, n_grid: int = 41) -> T
 
 
 #: Margin on the estimated scan time in the advice of an unfinished scan (assumption: the scan
-#: slows down where the image looks less than sharp to the operator; with the normalised-blur
-#: percept the operator keeps about two thirds of its speed on the hybrids' focus, so 1.6).
+#: slows down where the image looks less than sharp to the operator. With the normalised-blur
+#: percept, the 0.5 mm registration of tests/test_register_cli.py took 16.7 s where the time spent
+#: plus the rest of the lap at the nominal speed gives 12.0 s, 1.4 times; 1.6 leaves room).
 LAP_ADVICE_MARGIN = 1.6
 
 

@@ -20,6 +20,7 @@ from pcle_cli.focus.imageio import read_image
 from pcle_cli.focus.mosaic import (Canvas, FixedPattern, MosaicFrame, Mosaicker, MosaicSettings, build_mosaic,
                                    feather_weights)
 from pcle_cli.focus.shift import estimate_shift, prepare
+from cli_support import one_error_line
 from tests.conftest import DATA_DIR
 
 N_PX = 128  # crop side (the simulated frames are 181 px; smaller keeps the tests fast)
@@ -199,33 +200,25 @@ def test_live_mosaicker_at_a_quarter_scale(tissue: np.ndarray) -> None:
 # --------------------------------------------------------------------------- the command
 
 
-def _one_error_line(res) -> str:
-    assert res.exit_code == 2, (res.exit_code, res.stdout, res.stderr)
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
-    assert "Traceback" not in res.stdout + res.stderr
-    return lines[0]
-
-
 def test_bad_inputs_exit_2_with_one_line(cli, tmp_path: Path, data_dir: Path) -> None:
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert "no images" in _one_error_line(cli("mosaic", str(empty), "--out", str(tmp_path / "m.png")))
+    assert "no images" in one_error_line(cli("mosaic", str(empty), "--out", str(tmp_path / "m.png")))
     one = tmp_path / "one.tif"
     tifffile.imwrite(one, np.zeros((1, 32, 32), np.uint8), photometric="minisblack")
-    assert "one frame" in _one_error_line(cli("mosaic", str(one), "--out", str(tmp_path / "m.png")))
-    assert "one frame" in _one_error_line(cli("mosaic", str(data_dir / "tissue_paper.tif"), "--out", str(tmp_path / "m.png")))
+    assert "one frame" in one_error_line(cli("mosaic", str(one), "--out", str(tmp_path / "m.png")))
+    assert "one frame" in one_error_line(cli("mosaic", str(data_dir / "tissue_paper.tif"), "--out", str(tmp_path / "m.png")))
     video = tmp_path / "broken.avi"
     video.write_bytes(b"RIFF\x00\x00\x00\x00AVI not really a video" * 20)
-    assert "cannot decode video" in _one_error_line(cli("mosaic", str(video), "--out", str(tmp_path / "m.png")))
+    assert "cannot decode video" in one_error_line(cli("mosaic", str(video), "--out", str(tmp_path / "m.png")))
     stack = tmp_path / "stack.tif"
     tifffile.imwrite(stack, np.zeros((3, 32, 32), np.uint8), photometric="minisblack")
-    assert ".png" in _one_error_line(cli("mosaic", str(stack), "--out", str(tmp_path / "m.jpg")))
-    assert "folder" in _one_error_line(cli("mosaic", str(stack), "--out", str(empty)))
+    assert ".png" in one_error_line(cli("mosaic", str(stack), "--out", str(tmp_path / "m.jpg")))
+    assert "folder" in one_error_line(cli("mosaic", str(stack), "--out", str(empty)))
     unfinished = tmp_path / "run"
     unfinished.mkdir()
     (unfinished / "frames.npz").write_bytes(b"")
-    assert "COMPLETE" in _one_error_line(cli("mosaic", str(unfinished), "--out", str(tmp_path / "m.png")))
+    assert "COMPLETE" in one_error_line(cli("mosaic", str(unfinished), "--out", str(tmp_path / "m.png")))
     assert not list(tmp_path.glob("m*.png"))
 
 

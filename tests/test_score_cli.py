@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import tifffile
+from cli_support import one_error_line
 
 
 def texture(seed: int = 0, n: int = 128, sigma: float = 1.0) -> np.ndarray:
@@ -99,14 +100,6 @@ def test_real_frame_with_core_removal(cli, data_dir: Path, tmp_path: Path) -> No
     assert qb < q
 
 
-def _one_line_error(res) -> str:
-    assert res.exit_code == 2, res.output
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
-    assert "Traceback" not in res.output
-    return lines[0]
-
-
 @pytest.mark.parametrize("args,needle", [
     (("missing.png",), "no such file"),
     (("{bad}",), "cannot read"),
@@ -126,11 +119,11 @@ def test_bad_input_exit_2_one_line(cli, png: Path, tmp_path: Path, args: tuple[s
     txt = tmp_path / "notes.txt"
     txt.write_text("x")
     args = tuple(a.format(png=png, bad=bad, empty=empty, txt=txt) for a in args)
-    line = _one_line_error(cli("score", *args))
+    line = one_error_line(cli("score", *args))
     assert needle in line
 
 
 def test_background_shape_mismatch(cli, png: Path, tmp_path: Path) -> None:
     bg = tmp_path / "bg.png"
     cv2.imwrite(str(bg), np.full((64, 64), 200, np.uint8))
-    assert "background" in _one_line_error(cli("score", str(png), "--background", str(bg)))
+    assert "background" in one_error_line(cli("score", str(png), "--background", str(bg)))

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from cli_support import one_error_line
 
 from pcle_cli.atomic import COMPLETE_MARKER
 
@@ -59,11 +60,8 @@ def _no_complete_dir(parent: Path) -> None:
 
 
 def _assert_one_error_line(res: Any, needle: str) -> None:
-    assert res.exit_code == 2, (res.exit_code, res.stdout, res.stderr, res.exception)
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
-    assert "Traceback" not in res.stdout + res.stderr
-    assert needle in lines[0], lines[0]
+    line = one_error_line(res)  # exit 2, one error line, nothing else on stderr
+    assert needle in line, line
 
 
 def test_run_killed_while_simulating_leaves_nothing(tmp_path: Path, cli: Any) -> None:

@@ -16,7 +16,7 @@ import pytest
 
 def _assert_refused(res: Any, needle: str, spec: str) -> str:
     assert res.exit_code == 2, (res.exit_code, res.stdout, res.stderr, res.exception)
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    lines = res.stderr.splitlines()  # strict: no blank line may stand on stderr either
     assert len(lines) == 1, res.stderr
     line = lines[0]
     assert line.startswith("error:"), line

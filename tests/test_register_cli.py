@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cli_support import one_error_line
 from typer.testing import CliRunner
 
 from pcle_cli.cli import app
@@ -22,11 +23,7 @@ def _invoke(*args: str) -> Any:
 
 
 def _assert_one_error_line(res: Any) -> str:
-    assert res.exit_code == 2, (res.exit_code, res.stdout, res.stderr, res.exception)
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
-    assert "Traceback" not in res.stdout + res.stderr
-    return lines[0]
+    return one_error_line(res)  # exit 2, one error line, nothing else on stderr
 
 
 @pytest.fixture(scope="module")

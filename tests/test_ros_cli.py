@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from cli_support import one_error_line
 
 from ros_support import free_port
 
@@ -23,11 +24,7 @@ SHORT = ["--duration", "0.5", "--set", "imaging.frame_px=256"]
 
 
 def _one_line(res) -> str:
-    assert res.exit_code == 2, res.output
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
-    assert "Traceback" not in res.output
-    return lines[0]
+    return one_error_line(res)  # exit 2, one error line, nothing else on stderr
 
 
 def test_without_ros_backend_ros_says_what_to_install(cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -165,7 +162,7 @@ def test_dvrk_21_topics_need_the_21_preset(tmp_path: Path) -> None:
         finally:
             stop(pub)
     for res in (wrong, right):
-        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        lines = res.stderr.splitlines()  # strict: no blank line may stand on stderr either
         assert res.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:"), res.stderr
     assert "/MTML/measured_cp is published as geometry_msgs/TransformStamped" in wrong.stderr
     assert "--set ros.preset=dvrk-2.1" in wrong.stderr

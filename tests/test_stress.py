@@ -12,6 +12,7 @@ import math
 from typing import Any
 
 import pytest
+from cli_support import one_error_line
 
 import pcle_cli.studies.stress as stress_mod
 from pcle_cli.errors import ConfigError
@@ -237,12 +238,9 @@ def test_json_shape(tiny_runs: dict[str, Any]) -> None:
 
 
 def _assert_one_error_line(res: Any, needle: str) -> None:
-    assert res.exit_code == 2, (res.exit_code, res.stdout, res.stderr, res.exception)
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
-    assert "Traceback" not in res.stdout + res.stderr
+    line = one_error_line(res)  # exit 2, one error line, nothing else on stderr
     assert res.stdout.strip() == ""
-    assert needle in lines[0], lines[0]
+    assert needle in line, line
 
 
 @pytest.mark.parametrize("args, needle", [

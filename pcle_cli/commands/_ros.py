@@ -5,9 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-from pcle_cli.commands._common import err_console
+from pcle_cli.commands._common import Reporter
 from pcle_cli.errors import PcleInputError
 from pcle_cli.profile import Profile
 
@@ -52,12 +50,6 @@ def run_backend(backend: str, prof: Profile, framework: str, run_dir: Path, bag:
 
 
 def _with_progress(label: str, json_out: bool, work: Any) -> dict[str, Any]:
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                  TextColumn("t={task.fields[t]:.1f}s"), TimeElapsedColumn(), console=err_console,
-                  disable=json_out, transient=True) as progress:
-        task = progress.add_task(label, total=1.0, t=0.0)
-
-        def _update(t_s: float, frac: float) -> None:
-            progress.update(task, completed=frac, t=t_s)
-
-        return work(_update)
+    """Run ``work(on_progress)`` under the shared labelled progress (a bar on a terminal, lines otherwise)."""
+    with Reporter(label, json_out=json_out) as reporter:
+        return work(reporter.path)

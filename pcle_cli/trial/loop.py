@@ -251,7 +251,7 @@ class Trial:
         if index % QUALITY_EVERY_FRAMES == 0:
             cp, mb = cpbd_score(img), mbm_score(img)
         tip_p = self.world.robot.tip_pose()[0]
-        self.recorder.frames.append([index, t_s, cr, float(img.mean()), cp, mb, clearance_m, *tip_p])
+        self.recorder.frames.append([index, t_s, cr, float(img.mean()), cp, mb, clearance_m, *tip_p.tolist()])
         if index % self.keep_every == 0:  # frames.npz: profile.record.frames_keep_hz
             self.recorder.sample_frame(index, t_s, img)
         self._in_flight.append((self.tick + self.latency_ticks, AcquiredFrame(img, t_s, index, cr)))
@@ -334,8 +334,9 @@ class Trial:
         self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m,
                                   self._block_departure_m())
         mode_code = AXIAL_MODES.index(mode) if mode in AXIAL_MODES else len(AXIAL_MODES) - 1
-        self.recorder.traj.append([t, *obs.q, *obs.tip_p, *obs.tip_R[:, 2], *xd[:3], *qd,
-                                   clearance_m, mode_code, self.monitor.state_code])
+        # one row of Python floats (``tolist``: the same values, without a NumPy scalar per element)
+        self.recorder.traj.append([t, *obs.q.tolist(), *obs.tip_p.tolist(), *obs.tip_R[:, 2].tolist(),
+                                   *xd[:3].tolist(), *qd.tolist(), clearance_m, mode_code, self.monitor.state_code])
 
     def _block_departure_m(self) -> float:
         """Truth for the fault tracker: how far the jammed joint is commanded from where it is [m]."""

@@ -16,10 +16,8 @@ a doubled force).
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
-import struct
 import tempfile
 
 import numpy as np
@@ -27,7 +25,8 @@ import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import TeleopConfig
-from pcle_cli.sim.mtm_urdf import MTM_DH, dh_forward_kinematics, mtm_urdf_cached
+from pcle_cli.sim.mtm_kernels import dh_array, kin_size, mtm_kinematics
+from pcle_cli.sim.mtm_urdf import MTM_DH, mtm_urdf_cached
 
 Array = NDArray[np.float64]
 
@@ -35,6 +34,7 @@ Array = NDArray[np.float64]
 MTM_HOME_Q = np.zeros(len(MTM_DH))
 #: Below this magnitude a handful of values and their sum are surely finite.
 _HUGE = 1e300
+_TORQUE_CONTROL = p.TORQUE_CONTROL
 
 
 class VirtualMTM:
@@ -48,20 +48,16 @@ class VirtualMTM:
     """
 
     def __init__(self, client_id: int, cfg: TeleopConfig | None = None, q0: ArrayLike | None = None) -> None:
-        # pure functions of the joint state, cached by its exact bytes (several reads per control tick);
-        # the cached arrays are read-only, the public getters return copies
-        self._fk_key: bytes = b""
-        self._fk: tuple[Array, Array] = (np.zeros(3), np.eye(3))
-        self._jac_key: bytes = b""
-        self._jac: Array = np.zeros((6, 0))
-        self._grav_key: bytes = b""
+        # pure functions of one joint-state read, kept with the read they belong to (the loop asks
+        # several times per control tick); the kept arrays are read-only, the public getters copy
+        self._kin_read: object = None
+        self._kin: Array = np.zeros(0)
+        self._grav_read: object = None
         self._grav: Array = np.zeros(0)
-        self._vel_key: bytes = b""
-        self._vel: Array = np.zeros(6)
         #: Keep the joint-state read until :meth:`mark_stepped` (set by an owner that calls it
         #: after every step of this arm's client, as the world does); off: every read asks PyBullet.
         self.cache_reads = False
-        self._state_read: tuple[list[float], list[float], bytes] | None = None
+        self._state_read: tuple[tuple[float, ...], Array] | None = None
         cfg = cfg or TeleopConfig()
         self.client = int(client_id)
         self.base_position_m = np.asarray(cfg.mtm_base_xyz_m, dtype=float)
@@ -79,7 +75,12 @@ class VirtualMTM:
                 physicsClientId=self.client,
             )
         self.n = p.getNumJoints(self.body, physicsClientId=self.client)
-        self._pack = struct.Struct(f"={self.n}d").pack  # cache keys: the exact bytes of n doubles
+        if self.n != len(MTM_DH):
+            raise ValueError(f"the MTM URDF has {self.n} joints, the DH table {len(MTM_DH)}")
+        self._dh = dh_array(MTM_DH)
+        self._kin_size = kin_size(self.n)
+        self._jv = slice(12, 12 + 6 * self.n)  # the Jacobian in the kinematics vector
+        self._tw = slice(12 + 6 * self.n, 18 + 6 * self.n)  # the twist
         self.joints = list(range(self.n))
         self.tip_link = self.n - 1
         self.q_lower = np.array([lk.q_min_rad for lk in MTM_DH])
@@ -125,21 +126,48 @@ class VirtualMTM:
         states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
         return np.array([s[1] for s in states])
 
-    def _read(self) -> tuple[list[float], list[float]]:
-        """Joint positions and velocities (n,) as floats, from one PyBullet read (do not modify them)."""
-        q, qd, _ = self._read_keyed()
-        return q, qd
+    def _read(self) -> tuple[tuple[float, ...], Array]:
+        """One joint-state read: ``(q as floats, [q; qd] (2n,) read-only)``.
 
-    def _read_keyed(self) -> tuple[list[float], list[float], bytes]:
-        """:meth:`_read` and the cache key of ``q``; kept until :meth:`mark_stepped` when ``cache_reads``."""
+        Kept until :meth:`mark_stepped` when ``cache_reads``; the tuple object itself identifies
+        the read (the kinematics and the gravity torque are kept with it).
+        """
         st = self._state_read
         if st is None:
-            states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-            q = [s[0] for s in states]
-            st = (q, [s[1] for s in states], self._pack(*q))
+            q, qd, _, _ = zip(*p.getJointStates(self.body, self.joints, physicsClientId=self.client))
+            qqd = np.array(q + qd)
+            qqd.flags.writeable = False
+            st = (q, qqd)
             if self.cache_reads:
                 self._state_read = st
         return st
+
+    def _kinematics(self, st: tuple[tuple[float, ...], Array]) -> Array:
+        """The kinematics vector (:mod:`pcle_cli.sim.mtm_kernels`) of the read ``st``; read-only."""
+        if st is not self._kin_read:
+            kin = np.empty(self._kin_size)
+            mtm_kinematics(st[1], self._dh, kin)
+            kin.flags.writeable = False
+            self._kin_read, self._kin = st, kin
+        return self._kin
+
+    def _gravity(self, st: tuple[tuple[float, ...], Array]) -> Array:
+        """The gravity torques (n,) of the read ``st`` (PyBullet's inverse dynamics); read-only."""
+        if st is not self._grav_read:
+            tau = np.array(p.calculateInverseDynamics(self.body, st[0], self._zeros, self._zeros,
+                                                      physicsClientId=self.client), dtype=float)
+            tau.flags.writeable = False
+            self._grav_read, self._grav = st, tau
+        return self._grav
+
+    def haptic_arrays(self) -> tuple[Array, Array]:
+        """``(kinematics vector, tau_gc (n,))`` of the current state: the inputs of the haptic kernel.
+
+        Read-only arrays kept with the joint-state read (see :mod:`pcle_cli.sim.mtm_kernels`
+        for the layout of the kinematics vector).
+        """
+        st = self._read()
+        return self._kinematics(st), self._gravity(st)
 
     def tip_pose(self) -> tuple[Array, Array]:
         """Handle pose ``(p (3,) m, R (3, 3))`` in the MTM base frame.
@@ -148,19 +176,8 @@ class VirtualMTM:
         same kinematics as the loaded URDF; PyBullet's ``getLinkState`` rounds link frames
         to single precision, about 0.1 um here).
         """
-        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        q = [s[0] for s in states]
-        pos, R = self._pose_at(q, self._pack(*q))
-        return pos.copy(), R.copy()
-
-    def _pose_at(self, q: list[float], key: bytes) -> tuple[Array, Array]:
-        """The handle pose at ``q`` (n,), cached by the exact joint values (``key``); read-only arrays."""
-        if key != self._fk_key:
-            M = dh_forward_kinematics(np.array(q))
-            pos, R = M[:3, 3].copy(), M[:3, :3].copy()
-            pos.flags.writeable = R.flags.writeable = False
-            self._fk_key, self._fk = key, (pos, R)
-        return self._fk
+        kin = self._kinematics(self._read())
+        return kin[0:3].copy(), kin[3:12].reshape(3, 3).copy()
 
     def link_state_pose(self) -> tuple[Array, Array]:
         """The handle pose as PyBullet reports it (single precision), MTM base frame."""
@@ -170,66 +187,49 @@ class VirtualMTM:
 
     def tip_velocity(self) -> Array:
         """Handle twist ``[v (m/s); w (rad/s)]`` (6,) in the MTM base frame (``J qd``)."""
-        q, qd = self._read()
-        return self._velocity_at(q, qd, self._pack(*q), self._pack(*qd)).copy()
-
-    def _velocity_at(self, q: list[float], qd: list[float], key: bytes, key_d: bytes) -> Array:
-        """The handle twist at ``(q, qd)``, cached by the exact joint state; read-only array."""
-        if key + key_d != self._vel_key:
-            vel = self._jacobian_at(q, key).dot(np.array(qd))  # the same BLAS product as ``J @ qd``
-            vel.flags.writeable = False
-            self._vel_key, self._vel = key + key_d, vel
-        return self._vel
+        return self._kinematics(self._read())[self._tw].copy()
 
     def tip_state(self) -> tuple[Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,))``: :meth:`tip_pose` and :meth:`tip_velocity` from one PyBullet read."""
-        q, qd, key = self._read_keyed()
-        pos, R = self._pose_at(q, key)
-        return pos.copy(), R.copy(), self._velocity_at(q, qd, key, self._pack(*qd)).copy()
+        kin = self._kinematics(self._read())
+        return kin[0:3].copy(), kin[3:12].reshape(3, 3).copy(), kin[self._tw].copy()
 
     def haptic_state(self) -> tuple[Array, Array, Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,), J (6, n), tau_gc (n,))`` at the current state, one PyBullet read.
 
         The values of :meth:`tip_pose`, :meth:`tip_velocity`, :meth:`jacobian` and
-        :meth:`gravity_torque`, for the haptic controller's tick; the arrays are the
-        read-only cached ones (copy them to modify).
+        :meth:`gravity_torque`, for the haptic controller's tick; the arrays are read-only
+        views of the kept ones (copy them to modify).
         """
-        q, qd, key = self._read_keyed()
-        pos, R = self._pose_at(q, key)
-        return pos, R, self._velocity_at(q, qd, key, self._pack(*qd)), self._jacobian_at(q, key), \
-            self._gravity_at(q, key)
+        st = self._read()
+        kin = self._kinematics(st)
+        return kin[0:3], kin[3:12].reshape(3, 3), kin[self._tw], kin[self._jv].reshape(6, self.n), self._gravity(st)
 
     def jacobian(self, q: ArrayLike | None = None) -> Array:
         """Geometric Jacobian (6, n) of the handle in the MTM base (rows ``[v; w]``).
 
-        At ``q`` if given (the arm's state is not changed), else at the current state.
+        At ``q`` if given (the arm's state is not changed), else at the current state. The
+        DH table's Jacobian (:mod:`pcle_cli.sim.mtm_kernels`), which agrees with PyBullet's
+        ``calculateJacobian`` of the loaded URDF to ~1e-15 (``tests/test_kernels_mtm.py``).
         """
-        ql = self._read()[0] if q is None else np.asarray(q, dtype=float).reshape(self.n).tolist()
-        return self._jacobian_at(ql, self._pack(*ql)).copy()
+        if q is None:
+            return self._kinematics(self._read())[self._jv].reshape(6, self.n).copy()
+        qqd = np.zeros(2 * self.n)
+        qqd[: self.n] = np.asarray(q, dtype=float).reshape(self.n)
+        kin = np.empty(self._kin_size)
+        mtm_kinematics(qqd, self._dh, kin)
+        return kin[self._jv].reshape(6, self.n).copy()
 
-    def _jacobian_at(self, q: list[float], key: bytes) -> Array:
-        """The Jacobian at ``q`` (n,), cached by the exact joint values (``key``); read-only array."""
-        if key != self._jac_key:
-            lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], q, self._zeros,
-                                           self._zeros, physicsClientId=self.client)
-            jac = np.fromiter(itertools.chain(*lin, *ang), dtype=float, count=6 * self.n).reshape(6, self.n)
-            jac.flags.writeable = False
-            self._jac_key, self._jac = key, jac
-        return self._jac
+    def pybullet_jacobian(self, q: ArrayLike) -> Array:
+        """PyBullet's ``calculateJacobian`` of the handle at ``q`` (6, n) (the model of record, for checks)."""
+        ql = np.asarray(q, dtype=float).reshape(self.n).tolist()
+        lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], ql, self._zeros,
+                                       self._zeros, physicsClientId=self.client)
+        return np.array([*lin, *ang], dtype=float).reshape(6, self.n)
 
     def gravity_torque(self) -> Array:
         """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration."""
-        q = self._read()[0]
-        return self._gravity_at(q, self._pack(*q)).copy()
-
-    def _gravity_at(self, q: list[float], key: bytes) -> Array:
-        """The gravity torques at ``q`` (n,), cached by the exact joint values (``key``); read-only array."""
-        if key != self._grav_key:
-            tau = np.array(p.calculateInverseDynamics(self.body, q, self._zeros, self._zeros,
-                                                      physicsClientId=self.client), dtype=float)
-            tau.flags.writeable = False
-            self._grav_key, self._grav = key, tau
-        return self._grav
+        return self._gravity(self._read()).copy()
 
     # ------------------------------------------------------------------ actuation
     def apply_torque(self, tau: ArrayLike) -> None:
@@ -260,6 +260,19 @@ class VirtualMTM:
         self._f_nonzero = f != [0.0, 0.0, 0.0]
         self._send_force()
 
+    def apply_commands(self, f_base: list[float], tau: list[float]) -> None:
+        """:meth:`apply_hand_force` then :meth:`apply_torque` for commands already checked.
+
+        For the haptic kernel (``pcle_cli.trial.devices_kernels``), which gives a finite hand
+        force (3,) and a finite torque (n,) clipped to the efforts, as floats; both are held
+        as given (the lists are kept: do not modify them).
+        """
+        self._f_list = f_base
+        self._f_nonzero = f_base != [0.0, 0.0, 0.0]
+        self._send_force()
+        self._tau_list = tau
+        self._send_torque()
+
     def pre_step(self) -> None:
         """Re-send the held commands before a physics step (see the module doc).
 
@@ -268,10 +281,13 @@ class VirtualMTM:
         since the last ``pre_step``.
         """
         if not self._tau_sent:
-            self._send_torque()
+            p.setJointMotorControlArray(self.body, self.joints, _TORQUE_CONTROL, forces=self._tau_list,
+                                        physicsClientId=self.client)
+        else:
+            self._tau_sent = False
         if not self._f_sent:
-            self._send_force()
-        self._tau_sent = False
+            if self._f_nonzero:
+                self._send_force()
         self._f_sent = False
 
     def _send_torque(self) -> None:
@@ -281,9 +297,11 @@ class VirtualMTM:
 
     def _send_force(self) -> None:
         if self._f_nonzero:
-            # The point of application only needs PyBullet's own (single-precision) link frame
-            # of the last step; the MTM base is only translated in the world, so base-frame
-            # vectors are world vectors.
+            # The point of application is PyBullet's own link frame, as the last step left it
+            # (the tip link's origin is its centre of mass, so the force adds no torque there);
+            # the arm's own forward kinematics at the joint state read after that step is a
+            # step ahead of it (~1 um at the hand's speeds), so it cannot stand in. The MTM
+            # base is only translated in the world, so base-frame vectors are world vectors.
             pos = p.getLinkState(self.body, self.tip_link, physicsClientId=self.client)[4]
             p.applyExternalForce(self.body, self.tip_link, self._f_list, pos, p.WORLD_FRAME,
                                  physicsClientId=self.client)

@@ -23,6 +23,7 @@ from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import Profile
 from pcle_cli.sim.force_sensor import ForceSensor
 from pcle_cli.sim.world import World
+from pcle_cli.trial.devices_kernels import ANCHORED, HELD, PAR_SIZE, PEDAL, STATE_SIZE, mtm_device_tick
 
 ZERO6 = np.zeros(6)
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -103,7 +104,16 @@ class HandleDevice:
 
 
 class MTMDevice:
-    """The hand on the MTM, and the MTM-side haptic controller (gravity compensation + compliance)."""
+    """The hand on the MTM, and the MTM-side haptic controller (gravity compensation + compliance).
+
+    The tick runs as one compiled kernel (:func:`pcle_cli.trial.devices_kernels.mtm_device_tick`)
+    on arrays fixed at setup, with the formulas of :class:`~pcle_cli.operator.hand.MTMHand`,
+    :class:`~pcle_cli.control.teleop.TeleopMapping` and :mod:`pcle_cli.control.haptics`; the
+    hand's and the mapping's state live in the kernel's state vector and are shared with those
+    objects (``hand.x_hand_m`` and ``hand.centre_m`` are views of it, the mapping's anchors are
+    written back when they change). A hand of another class (a subclass such as the keyboard's
+    clutch hand) runs through the Python objects instead (:meth:`_update_objects`).
+    """
 
     def __init__(self, profile: Profile, world: World) -> None:
         if world.mtm is None:
@@ -114,7 +124,61 @@ class MTMDevice:
         self.hand = MTMHand(profile.operator, tele.beta, self.mapping.R_mtm_sher)
         self.k_p, self.b, self.k_r = tele.k_p_n_per_m, tele.b_n_s_per_m, tele.k_r_nm_per_rad
         self.pedal = False
+        n = self.mtm.n
+        self._state = np.zeros(STATE_SIZE)
+        self._par = np.zeros(PAR_SIZE + n)
+        self._out = np.zeros(3 + n)
+        self._seen: tuple[object, ...] = (None,) * 6  # the hand's and the mapping's state the kernel holds
 
+    # ------------------------------------------------------------------ kernel state
+    def _load(self) -> None:
+        """Copy the hand's and the mapping's state and parameters into the kernel's arrays.
+
+        Parameters (the hand's configuration, the gains, ``R_mtm_sher``) are read here: at the
+        first tick and after any change of the hand's or the mapping's state from outside
+        (``reset``); change them only before a reset.
+        """
+        hand, m, st, par = self.hand, self.mapping, self._state, self._par
+        cfg = hand.cfg
+        st[0:3] = hand.x_hand_m
+        st[3:6] = hand.centre_m
+        hand.x_hand_m, hand.centre_m = st[0:3], st[3:6]  # views: the kernel moves the hand
+        st[6] = 1.0 if hand.clutch else 0.0
+        anchored = m.anchored
+        p0, s0 = m.anchors if anchored else (np.zeros(3), np.zeros(3))
+        st[7:10], st[10:13] = p0, s0
+        hold = m._p_hold
+        st[13:16] = 0.0 if hold is None else hold
+        st[16] = 0.0 if hold is None else 1.0
+        st[17] = 1.0 if m.clutched else 0.0
+        st[18] = 1.0 if anchored else 0.0
+        par[0] = hand.beta
+        par[1:10] = np.asarray(hand.R, dtype=float).reshape(9)
+        par[10], par[11] = hand.k, hand.b
+        par[12] = cfg.mtm_workspace_radius_mm * 1e-3
+        par[13] = cfg.max_hand_force_n
+        par[14] = cfg.mtm_reposition_speed_mm_s * 1e-3
+        par[15] = cfg.motor_noise_fraction
+        par[16] = m.beta
+        par[17:26] = m.R_mtm_sher.reshape(9)
+        par[26], par[27], par[28] = self.k_p, self.b, self.k_r
+        par[PAR_SIZE:] = self.mtm._effort
+        self._seen = (hand.x_hand_m, hand.centre_m, hand.clutch, m._p_mtm0, m._p_sher0, m._p_hold)
+
+    def _store(self, code: int) -> None:
+        """Write the kernel's clutch decisions back into the hand and the mapping."""
+        st, m = self._state, self.mapping
+        pedal = bool(code & PEDAL)
+        self.hand.clutch = pedal
+        if code & ANCHORED:
+            m._p_mtm0, m._p_sher0, m._p_hold = st[7:10].copy(), st[10:13].copy(), None
+        if code & HELD:
+            m._p_hold = st[13:16].copy()
+        m._clutched = pedal
+        self.pedal = pedal
+        self._seen = (self.hand.x_hand_m, self.hand.centre_m, pedal, m._p_mtm0, m._p_sher0, m._p_hold)
+
+    # ------------------------------------------------------------------ the tick
     def reset(self, world: World) -> None:
         """Grip the MTM where it is and anchor the haptic mapping."""
         p_mtm, _ = self.mtm.tip_pose()
@@ -124,6 +188,28 @@ class MTMDevice:
 
     def update(self, intent: HandIntent, world: World, dt_s: float) -> None:
         """Hand force on the MTM, clutch, and the haptic torque for the next physics ticks."""
+        if type(self.hand) is not MTMHand:
+            self._update_objects(intent, world, dt_s)
+            return
+        hand, m = self.hand, self.mapping
+        seen = self._seen
+        # someone else moved the hand or the mapping (a reset, a new anchor): reload the kernel's state
+        if (hand.x_hand_m is not seen[0] or hand.centre_m is not seen[1] or hand.clutch is not seen[2]
+                or m._p_mtm0 is not seen[3] or m._p_sher0 is not seen[4] or m._p_hold is not seen[5]):
+            self._load()
+        mtm = self.mtm
+        kin, tau_gc = mtm.haptic_arrays()  # one joint-state read (the arm does not move within the tick)
+        p_sher, r_sher = world.robot.tip_pose()
+        out = self._out
+        code = mtm_device_tick(kin, tau_gc, intent.v_lateral_m_s, intent.v_axial_m_s, intent.tremor_m,
+                               intent.tremor_v_m_s, intent.motor_noise, float(intent.hand_gain), float(dt_s),
+                               p_sher, r_sher, self._state, self._par, out)
+        self._store(code)
+        vals = out.tolist()
+        mtm.apply_commands(vals[:3], vals[3:])
+
+    def _update_objects(self, intent: HandIntent, world: World, dt_s: float) -> None:
+        """:meth:`update` through the Python objects (any hand class)."""
         mtm = self.mtm
         # one joint-state read for the pose, the twist, the Jacobian and the gravity torque
         # (the arm does not move within the tick); read-only arrays
@@ -141,6 +227,7 @@ class MTMDevice:
             eps_m, theta_m = self.mapping.error_in_mtm(eps, theta)
             wrench = compliance_wrench(eps_m, theta_m, v_mtm, self.k_p, self.b, self.k_r)
         mtm.apply_torque(haptic_torque(jac, wrench, tau_gc))
+        self._seen = (None,) * 6
 
     def sensor_wrench(self) -> np.ndarray:
         """The SHER's handle is not touched in teleoperation."""

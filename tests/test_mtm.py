@@ -164,8 +164,9 @@ def test_one_read_getters_agree(client: int, mtm: VirtualMTM) -> None:
                  (J, mtm.jacobian(mtm.q())), (tau, mtm.gravity_torque())):
         assert a.tobytes() == b.tobytes()
     assert all(a.tobytes() == b.tobytes() for a, b in zip(mtm.tip_state(), (pos, R, v)))
-    assert np.array_equal(J @ mtm.qd(), v)
-    assert np.array_equal(dh_forward_kinematics(mtm.q())[:3, 3], pos)
+    # the DH kernel's twist and pose: the same formulas as J qd and the 4x4 chain, to rounding
+    np.testing.assert_allclose(v, J @ mtm.qd(), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(pos, dh_forward_kinematics(mtm.q())[:3, 3], rtol=1e-12, atol=1e-15)
     with pytest.raises(ValueError):
         pos[0] = 1.0  # the shared cached arrays are read-only; the getters return copies
     copy = mtm.tip_pose()[0]
@@ -194,17 +195,18 @@ def test_cached_reads_follow_the_steps(client: int, mtm: VirtualMTM) -> None:
     mtm.reset(Q_TEST)
     mtm.cache_reads = True
     mtm.apply_torque(np.full(7, 0.5))
-    q0, qd0 = mtm._read()
-    assert mtm._read()[0] is q0  # kept within the tick
+    st0 = mtm._read()
+    assert mtm._read() is st0  # kept within the tick
     p.stepSimulation(physicsClientId=client)
     mtm.mark_stepped()
-    q1, _ = mtm._read()
-    assert q1 != q0 and q1 == mtm.q().tolist()  # a fresh read after the step
+    st1 = mtm._read()
+    assert st1 is not st0 and st1[:7].tolist() != st0[:7].tolist()
+    assert st1[:7].tolist() == mtm.q().tolist() and st1[7:].tolist() == mtm.qd().tolist()  # a fresh read after the step
     pos, R, twist = mtm.tip_state()
     assert np.array_equal(twist, mtm.tip_velocity()) and np.array_equal(pos, mtm.tip_pose()[0])
     mtm.reset(np.zeros(7))
-    assert mtm._read()[0] == [0.0] * 7  # a reset forgets the read
+    assert mtm._read().tolist() == [0.0] * 14  # a reset forgets the read
     mtm.cache_reads = False
     mtm.reset(Q_TEST)
-    first = mtm._read()[0]
-    assert mtm._read()[0] is not first  # without the cache every read asks PyBullet
+    first = mtm._read()
+    assert mtm._read() is not first  # without the cache every read asks PyBullet

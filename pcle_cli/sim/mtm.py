@@ -25,8 +25,8 @@ import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import TeleopConfig
-from pcle_cli.sim.mtm_kernels import dh_array, kin_size, mtm_kinematics
-from pcle_cli.sim.mtm_urdf import MTM_DH, mtm_urdf_cached
+from pcle_cli.sim.mtm_kernels import dh_array, mtm_state, state_size
+from pcle_cli.sim.mtm_urdf import MTM_DH, gravity_table, mtm_urdf_cached
 
 Array = NDArray[np.float64]
 
@@ -35,6 +35,7 @@ MTM_HOME_Q = np.zeros(len(MTM_DH))
 #: Below this magnitude a handful of values and their sum are surely finite.
 _HUGE = 1e300
 _TORQUE_CONTROL = p.TORQUE_CONTROL
+_WORLD_FRAME = p.WORLD_FRAME
 
 
 class VirtualMTM:
@@ -48,12 +49,11 @@ class VirtualMTM:
     """
 
     def __init__(self, client_id: int, cfg: TeleopConfig | None = None, q0: ArrayLike | None = None) -> None:
-        # pure functions of one joint-state read, kept with the read they belong to (the loop asks
-        # several times per control tick); the kept arrays are read-only, the public getters copy
+        # the arm's state vector (pose, twist, Jacobian, gravity torque: pcle_cli.sim.mtm_kernels),
+        # a pure function of one joint-state read, kept with the read it belongs to (the loop asks
+        # several times per control tick); the public getters copy
         self._kin_read: object = None
         self._kin: Array = np.zeros(0)
-        self._grav_read: object = None
-        self._grav: Array = np.zeros(0)
         #: Keep the joint-state read until :meth:`mark_stepped` (set by an owner that calls it
         #: after every step of this arm's client, as the world does); off: every read asks PyBullet.
         self.cache_reads = False
@@ -77,10 +77,15 @@ class VirtualMTM:
         self.n = p.getNumJoints(self.body, physicsClientId=self.client)
         if self.n != len(MTM_DH):
             raise ValueError(f"the MTM URDF has {self.n} joints, the DH table {len(MTM_DH)}")
-        self._dh = dh_array(MTM_DH)
-        self._kin_size = kin_size(self.n)
-        self._jv = slice(12, 12 + 6 * self.n)  # the Jacobian in the kinematics vector
-        self._tw = slice(12 + 6 * self.n, 18 + 6 * self.n)  # the twist
+        self._dh = dh_array(MTM_DH).copy()  # writable arrays: the fastest kernel dispatch
+        self._inertial = gravity_table(MTM_DH).copy()
+        self._kin_size = state_size(self.n)
+        self._jv = slice(18, 18 + 6 * self.n)  # the Jacobian in the state vector
+        self._tg = slice(18 + 6 * self.n, 18 + 7 * self.n)  # the gravity torque
+        #: Gravity of the arm's client (m/s^2), read from PyBullet here; call :meth:`refresh_gravity`
+        #: after changing it.
+        self.gravity_m_s2 = np.zeros(3)
+        self.refresh_gravity()
         self.joints = list(range(self.n))
         self.tip_link = self.n - 1
         self.q_lower = np.array([lk.q_min_rad for lk in MTM_DH])
@@ -126,48 +131,41 @@ class VirtualMTM:
         states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
         return np.array([s[1] for s in states])
 
-    def _read(self) -> tuple[tuple[float, ...], Array]:
-        """One joint-state read: ``(q as floats, [q; qd] (2n,) read-only)``.
+    def refresh_gravity(self) -> None:
+        """Read the gravity of the arm's PyBullet client again (for the gravity torque)."""
+        prm = p.getPhysicsEngineParameters(physicsClientId=self.client)
+        self.gravity_m_s2[:] = (prm["gravityAccelerationX"], prm["gravityAccelerationY"], prm["gravityAccelerationZ"])
+        self._kin_read = None
 
-        Kept until :meth:`mark_stepped` when ``cache_reads``; the tuple object itself identifies
-        the read (the kinematics and the gravity torque are kept with it).
+    def _read(self) -> Array:
+        """One joint-state read ``[q; qd]`` (2n,) (do not modify it).
+
+        Kept until :meth:`mark_stepped` when ``cache_reads``; the array object itself identifies
+        the read (the state vector is kept with it).
         """
         st = self._state_read
         if st is None:
             q, qd, _, _ = zip(*p.getJointStates(self.body, self.joints, physicsClientId=self.client))
-            qqd = np.array(q + qd)
-            qqd.flags.writeable = False
-            st = (q, qqd)
+            st = np.array(q + qd)
             if self.cache_reads:
                 self._state_read = st
         return st
 
-    def _kinematics(self, st: tuple[tuple[float, ...], Array]) -> Array:
-        """The kinematics vector (:mod:`pcle_cli.sim.mtm_kernels`) of the read ``st``; read-only."""
+    def _kinematics(self, st: Array) -> Array:
+        """The state vector (:mod:`pcle_cli.sim.mtm_kernels`) of the read ``st`` (do not modify it)."""
         if st is not self._kin_read:
             kin = np.empty(self._kin_size)
-            mtm_kinematics(st[1], self._dh, kin)
-            kin.flags.writeable = False
+            mtm_state(st, self._dh, self._inertial, self.gravity_m_s2, kin)
             self._kin_read, self._kin = st, kin
         return self._kin
 
-    def _gravity(self, st: tuple[tuple[float, ...], Array]) -> Array:
-        """The gravity torques (n,) of the read ``st`` (PyBullet's inverse dynamics); read-only."""
-        if st is not self._grav_read:
-            tau = np.array(p.calculateInverseDynamics(self.body, st[0], self._zeros, self._zeros,
-                                                      physicsClientId=self.client), dtype=float)
-            tau.flags.writeable = False
-            self._grav_read, self._grav = st, tau
-        return self._grav
+    def haptic_vector(self) -> Array:
+        """The state vector of the current state (pose, twist, Jacobian, gravity torque), one read.
 
-    def haptic_arrays(self) -> tuple[Array, Array]:
-        """``(kinematics vector, tau_gc (n,))`` of the current state: the inputs of the haptic kernel.
-
-        Read-only arrays kept with the joint-state read (see :mod:`pcle_cli.sim.mtm_kernels`
-        for the layout of the kinematics vector).
+        The input of the haptic kernel (layout in :mod:`pcle_cli.sim.mtm_kernels`); the kept
+        array itself: do not modify it, do not keep it past the tick.
         """
-        st = self._read()
-        return self._kinematics(st), self._gravity(st)
+        return self._kinematics(self._read())
 
     def tip_pose(self) -> tuple[Array, Array]:
         """Handle pose ``(p (3,) m, R (3, 3))`` in the MTM base frame.
@@ -176,8 +174,8 @@ class VirtualMTM:
         same kinematics as the loaded URDF; PyBullet's ``getLinkState`` rounds link frames
         to single precision, about 0.1 um here).
         """
-        kin = self._kinematics(self._read())
-        return kin[0:3].copy(), kin[3:12].reshape(3, 3).copy()
+        c = self._kinematics(self._read())[0:12].copy()
+        return c[0:3], c[3:12].reshape(3, 3)
 
     def link_state_pose(self) -> tuple[Array, Array]:
         """The handle pose as PyBullet reports it (single precision), MTM base frame."""
@@ -187,23 +185,22 @@ class VirtualMTM:
 
     def tip_velocity(self) -> Array:
         """Handle twist ``[v (m/s); w (rad/s)]`` (6,) in the MTM base frame (``J qd``)."""
-        return self._kinematics(self._read())[self._tw].copy()
+        return self._kinematics(self._read())[12:18].copy()
 
     def tip_state(self) -> tuple[Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,))``: :meth:`tip_pose` and :meth:`tip_velocity` from one PyBullet read."""
-        kin = self._kinematics(self._read())
-        return kin[0:3].copy(), kin[3:12].reshape(3, 3).copy(), kin[self._tw].copy()
+        c = self._kinematics(self._read())[0:18].copy()
+        return c[0:3], c[3:12].reshape(3, 3), c[12:18]
 
     def haptic_state(self) -> tuple[Array, Array, Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,), J (6, n), tau_gc (n,))`` at the current state, one PyBullet read.
 
         The values of :meth:`tip_pose`, :meth:`tip_velocity`, :meth:`jacobian` and
-        :meth:`gravity_torque`, for the haptic controller's tick; the arrays are read-only
-        views of the kept ones (copy them to modify).
+        :meth:`gravity_torque`, for the haptic controller's tick (read-only arrays).
         """
-        st = self._read()
-        kin = self._kinematics(st)
-        return kin[0:3], kin[3:12].reshape(3, 3), kin[self._tw], kin[self._jv].reshape(6, self.n), self._gravity(st)
+        c = self._kinematics(self._read()).copy()
+        c.flags.writeable = False
+        return c[0:3], c[3:12].reshape(3, 3), c[12:18], c[self._jv].reshape(6, self.n), c[self._tg]
 
     def jacobian(self, q: ArrayLike | None = None) -> Array:
         """Geometric Jacobian (6, n) of the handle in the MTM base (rows ``[v; w]``).
@@ -214,11 +211,20 @@ class VirtualMTM:
         """
         if q is None:
             return self._kinematics(self._read())[self._jv].reshape(6, self.n).copy()
+        return self.state_at(q)[self._jv].reshape(6, self.n).copy()
+
+    def state_at(self, q: ArrayLike, qd: ArrayLike | None = None) -> Array:
+        """The state vector (pose, twist, Jacobian, gravity torque) at ``(q, qd)`` (a new array).
+
+        The arm's state is not changed; ``qd`` defaults to zero.
+        """
         qqd = np.zeros(2 * self.n)
         qqd[: self.n] = np.asarray(q, dtype=float).reshape(self.n)
-        kin = np.empty(self._kin_size)
-        mtm_kinematics(qqd, self._dh, kin)
-        return kin[self._jv].reshape(6, self.n).copy()
+        if qd is not None:
+            qqd[self.n:] = np.asarray(qd, dtype=float).reshape(self.n)
+        out = np.empty(self._kin_size)
+        mtm_state(qqd, self._dh, self._inertial, self.gravity_m_s2, out)
+        return out
 
     def pybullet_jacobian(self, q: ArrayLike) -> Array:
         """PyBullet's ``calculateJacobian`` of the handle at ``q`` (6, n) (the model of record, for checks)."""
@@ -228,8 +234,19 @@ class VirtualMTM:
         return np.array([*lin, *ang], dtype=float).reshape(6, self.n)
 
     def gravity_torque(self) -> Array:
-        """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration."""
-        return self._gravity(self._read()).copy()
+        """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration.
+
+        From the URDF's link masses and centres of mass (:mod:`pcle_cli.sim.mtm_kernels`); it
+        agrees with PyBullet's ``calculateInverseDynamics`` to ~1e-15 N m
+        (:meth:`pybullet_gravity_torque`, ``tests/test_kernels_mtm.py``).
+        """
+        return self._kinematics(self._read())[self._tg].copy()
+
+    def pybullet_gravity_torque(self, q: ArrayLike) -> Array:
+        """PyBullet's ``calculateInverseDynamics`` at ``q`` with zero velocity and acceleration (for checks)."""
+        ql = np.asarray(q, dtype=float).reshape(self.n).tolist()
+        return np.array(p.calculateInverseDynamics(self.body, ql, self._zeros, self._zeros,
+                                                   physicsClientId=self.client), dtype=float)
 
     # ------------------------------------------------------------------ actuation
     def apply_torque(self, tau: ArrayLike) -> None:
@@ -280,15 +297,17 @@ class VirtualMTM:
         is re-sent only when :meth:`apply_torque` (:meth:`apply_hand_force`) was not called
         since the last ``pre_step``.
         """
-        if not self._tau_sent:
+        if self._tau_sent:
+            self._tau_sent = False
+        else:
             p.setJointMotorControlArray(self.body, self.joints, _TORQUE_CONTROL, forces=self._tau_list,
                                         physicsClientId=self.client)
-        else:
-            self._tau_sent = False
-        if not self._f_sent:
-            if self._f_nonzero:
-                self._send_force()
-        self._f_sent = False
+        if self._f_sent:
+            self._f_sent = False
+        elif self._f_nonzero:
+            body, link, client = self.body, self.tip_link, self.client
+            pos = p.getLinkState(body, link, physicsClientId=client)[4]  # see _send_force
+            p.applyExternalForce(body, link, self._f_list, pos, _WORLD_FRAME, physicsClientId=client)
 
     def _send_torque(self) -> None:
         p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=self._tau_list,

@@ -88,10 +88,33 @@ def _origin(T: np.ndarray) -> str:
     return f'<origin xyz="{x:.17g} {yy:.17g} {z:.17g}" rpy="{r:.17g} {p:.17g} {y:.17g}"/>'
 
 
+def link_com_m(link: DHLink, is_tip: bool) -> np.ndarray:
+    """The centre of mass (3,) of a link in its URDF frame (the DH frame ``i-1`` turned by the joint), m.
+
+    Halfway to the next joint, ``(a/2, 0, d/2)``; the tip's is at its origin (the handle). The
+    URDF writes these values with 9 significant digits, which keeps them exact (halves of
+    4-digit table entries).
+    """
+    seg = np.array([link.a_m, 0.0, link.d_m])
+    return np.zeros(3) if is_tip else seg / 2.0
+
+
+def gravity_table(links: tuple[DHLink, ...] = MTM_DH) -> np.ndarray:
+    """The ``(n, 4)`` table ``[mass (kg), com_x, com_y, com_z (m)]`` of the URDF's links (read-only).
+
+    The inputs of the gravity torque kernel (:func:`pcle_cli.sim.mtm_kernels.mtm_state`): the
+    same masses and centres of mass as the URDF text of :func:`mtm_urdf`.
+    """
+    n = len(links)
+    out = np.array([[lk.mass_kg, *link_com_m(lk, i == n - 1)] for i, lk in enumerate(links)], dtype=float).reshape(n, 4)
+    out.flags.writeable = False
+    return out
+
+
 def _link_xml(name: str, link: DHLink, is_tip: bool) -> str:
     seg = np.array([link.a_m, 0.0, link.d_m])  # the next joint, in this link's frame
     length = float(np.linalg.norm(seg))
-    com = np.zeros(3) if is_tip else seg / 2.0
+    com = link_com_m(link, is_tip)
     inertia = max(link.mass_kg * (length**2 / 12.0 + LINK_RADIUS_M**2 / 4.0), MIN_INERTIA_KG_M2)
     parts = [
         f'  <link name="{name}">',

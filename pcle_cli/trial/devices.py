@@ -198,10 +198,10 @@ class MTMDevice:
                 or m._p_mtm0 is not seen[3] or m._p_sher0 is not seen[4] or m._p_hold is not seen[5]):
             self._load()
         mtm = self.mtm
-        kin, tau_gc = mtm.haptic_arrays()  # one joint-state read (the arm does not move within the tick)
+        kin = mtm.haptic_vector()  # one joint-state read (the arm does not move within the tick)
         p_sher, r_sher = world.robot.tip_pose()
         out = self._out
-        code = mtm_device_tick(kin, tau_gc, intent.v_lateral_m_s, intent.v_axial_m_s, intent.tremor_m,
+        code = mtm_device_tick(kin, intent.v_lateral_m_s, intent.v_axial_m_s, intent.tremor_m,
                                intent.tremor_v_m_s, intent.motor_noise, float(intent.hand_gain), float(dt_s),
                                p_sher, r_sher, self._state, self._par, out)
         self._store(code)

@@ -25,7 +25,8 @@ force (N), ``[14]`` reposition speed (m/s), ``[15]`` motor-noise fraction, ``[16
 beta, ``[17:26]`` mapping's ``R_mtm_sher``, ``[26]`` ``k_p``, ``[27]`` ``b``, ``[28]`` ``k_r``,
 ``[29:29+n]`` joint efforts (N m).
 
-``kin``: the MTM's kinematics vector (:func:`pcle_cli.sim.mtm_kernels.mtm_kinematics`).
+``kin``: the MTM's state vector (pose, twist, Jacobian, gravity torque:
+:func:`pcle_cli.sim.mtm_kernels.mtm_state`).
 
 ``out`` (``3 + n``): ``[0:3]`` hand force on the handle (N, MTM base; zeros if not finite),
 ``[3:3+n]`` the clipped joint torque (N m; zeros before clipping if not finite).
@@ -109,15 +110,14 @@ def _norm3(a0: float, a1: float, a2: float) -> float:  # pragma: no cover - comp
 
 
 @kernel
-def mtm_device_tick(kin: Array, tau_gc: Array, v_lat: Array, v_ax: Array, tremor: Array, tremor_v: Array,
+def mtm_device_tick(kin: Array, v_lat: Array, v_ax: Array, tremor: Array, tremor_v: Array,
                     noise: Array, hand_gain: float, dt_s: float, p_sher: Array, R_sher: Array,
                     state: Array, par: Array, out: Array) -> int:  # pragma: no cover - compiled
     """One MTM-side control tick (see the module doc for the arrays); returns the bit set."""
-    n = tau_gc.shape[0]
+    n = par.shape[0] - PAR_SIZE
     # ---------------------------------------------------------------- measured MTM state
     pm0, pm1, pm2 = kin[0], kin[1], kin[2]
-    t = 12 + 6 * n
-    vm0, vm1, vm2 = kin[t], kin[t + 1], kin[t + 2]
+    vm0, vm1, vm2 = kin[12], kin[13], kin[14]
     # ---------------------------------------------------------------- the hand (MTMHand.step)
     beta_h = par[0]
     Rh = par[1:10]
@@ -230,11 +230,12 @@ def mtm_device_tick(kin: Array, tau_gc: Array, v_lat: Array, v_ax: Array, tremor
         w0, w1, w2 = -(kp * em0 + bv * vm0), -(kp * em1 + bv * vm1), -(kp * em2 + bv * vm2)
         w3, w4, w5 = -(kr * tm0), -(kr * tm1), -(kr * tm2)
     # ---------------------------------------------------------------- tau = J^T W + tau_gc, clipped
-    jv = 12
+    jv = 18
+    tg = 18 + 6 * n
     total = 0.0
     for i in range(n):
         tau = (kin[jv + i] * w0 + kin[jv + n + i] * w1 + kin[jv + 2 * n + i] * w2
-               + kin[jv + 3 * n + i] * w3 + kin[jv + 4 * n + i] * w4 + kin[jv + 5 * n + i] * w5) + tau_gc[i]
+               + kin[jv + 3 * n + i] * w3 + kin[jv + 4 * n + i] * w4 + kin[jv + 5 * n + i] * w5) + kin[tg + i]
         out[3 + i] = tau
         total += tau
     finite = math.isfinite(total)

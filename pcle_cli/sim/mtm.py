@@ -53,7 +53,6 @@ class VirtualMTM:
         # a pure function of one joint-state read, kept with the read it belongs to (the loop asks
         # several times per control tick); the public getters copy
         self._kin_read: object = None
-        self._kin: Array = np.zeros(0)
         #: Keep the joint-state read until :meth:`mark_stepped` (set by an owner that calls it
         #: after every step of this arm's client, as the world does); off: every read asks PyBullet.
         self.cache_reads = False
@@ -80,6 +79,7 @@ class VirtualMTM:
         self._dh = dh_array(MTM_DH).copy()  # writable arrays: the fastest kernel dispatch
         self._inertial = gravity_table(MTM_DH).copy()
         self._kin_size = state_size(self.n)
+        self._kin = np.zeros(self._kin_size)
         self._jv = slice(18, 18 + 6 * self.n)  # the Jacobian in the state vector
         self._tg = slice(18 + 6 * self.n, 18 + 7 * self.n)  # the gravity torque
         #: Gravity of the arm's client (m/s^2), read from PyBullet here; call :meth:`refresh_gravity`
@@ -152,11 +152,13 @@ class VirtualMTM:
         return st
 
     def _kinematics(self, st: Array) -> Array:
-        """The state vector (:mod:`pcle_cli.sim.mtm_kernels`) of the read ``st`` (do not modify it)."""
+        """The state vector (:mod:`pcle_cli.sim.mtm_kernels`) of the read ``st``.
+
+        One buffer, rewritten at each new read: do not modify it or keep it (the getters copy).
+        """
         if st is not self._kin_read:
-            kin = np.empty(self._kin_size)
-            mtm_state(st, self._dh, self._inertial, self.gravity_m_s2, kin)
-            self._kin_read, self._kin = st, kin
+            mtm_state(st, self._dh, self._inertial, self.gravity_m_s2, self._kin)  # one buffer, rewritten
+            self._kin_read = st
         return self._kin
 
     def haptic_vector(self) -> Array:

@@ -129,6 +129,7 @@ class MTMDevice:
         self._par = np.zeros(PAR_SIZE + n)
         self._out = np.zeros(3 + n)
         self._seen: tuple[object, ...] = (None,) * 6  # the hand's and the mapping's state the kernel holds
+        self._code = -1  # the kernel's last answer (-1: none since the last load)
 
     # ------------------------------------------------------------------ kernel state
     def _load(self) -> None:
@@ -164,6 +165,7 @@ class MTMDevice:
         par[26], par[27], par[28] = self.k_p, self.b, self.k_r
         par[PAR_SIZE:] = self.mtm._effort
         self._seen = (hand.x_hand_m, hand.centre_m, hand.clutch, m._p_mtm0, m._p_sher0, m._p_hold)
+        self._code = -1
 
     def _store(self, code: int) -> None:
         """Write the kernel's clutch decisions back into the hand and the mapping."""
@@ -177,6 +179,7 @@ class MTMDevice:
         m._clutched = pedal
         self.pedal = pedal
         self._seen = (self.hand.x_hand_m, self.hand.centre_m, pedal, m._p_mtm0, m._p_sher0, m._p_hold)
+        self._code = code
 
     # ------------------------------------------------------------------ the tick
     def reset(self, world: World) -> None:
@@ -202,9 +205,10 @@ class MTMDevice:
         p_sher, r_sher = world.robot.tip_pose()
         out = self._out
         code = mtm_device_tick(kin, intent.v_lateral_m_s, intent.v_axial_m_s, intent.tremor_m,
-                               intent.tremor_v_m_s, intent.motor_noise, float(intent.hand_gain), float(dt_s),
+                               intent.tremor_v_m_s, intent.motor_noise, intent.hand_gain, dt_s,
                                p_sher, r_sher, self._state, self._par, out)
-        self._store(code)
+        if code != self._code:  # a clutch press or release: tell the hand and the mapping
+            self._store(code)
         vals = out.tolist()
         mtm.apply_commands(vals[:3], vals[3:])
 

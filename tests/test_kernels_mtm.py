@@ -207,3 +207,62 @@ def test_fused_device_reloads_after_a_reset(client: int) -> None:
     np.testing.assert_allclose(dev.hand.centre_m, mtm.tip_pose()[0], atol=1e-12)
     assert np.linalg.norm(dev.hand.x_hand_m - dev.hand.centre_m) < 1e-3
     np.testing.assert_array_equal(dev._state[10:13], world.robot.p)
+
+
+class _HandleRobot:
+    """A stand-in SHER for the cooperative device: scripted pose and velocity."""
+
+    def __init__(self) -> None:
+        self.p = np.array([0.001, 0.002, -0.01])
+        self.R = np.eye(3)
+        self.v = np.zeros(3)
+
+    def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.p.copy(), self.R.copy()
+
+    def handle_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.p + np.array([0.0, 0.0, 0.05]), self.R.copy()  # oriented as the tip
+
+    def tip_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.v.copy(), np.zeros(3)
+
+
+def test_fused_handle_device_matches_the_python_objects() -> None:
+    from pcle_cli.trial.devices import HandleDevice
+
+    profile = load_profile("default")
+    world = _World(None)
+    world.robot = _HandleRobot()  # type: ignore[assignment]
+    fused = HandleDevice(profile, world, np.random.default_rng(5))  # type: ignore[arg-type]
+    ref = HandleDevice(profile, world, np.random.default_rng(5))  # type: ignore[arg-type]
+    assert np.array_equal(fused.sensor.bias, ref.sensor.bias)
+    res = np.array(ref.sensor.resolution)
+    rng = np.random.default_rng(8)
+    exact = 0
+    for tick in range(400):
+        t = tick * 0.005
+        v = np.array([np.cos(t * 4.0), np.sin(t * 5.0), 0.2 * np.sin(t)]) * 5e-4 * (3.0 if tick > 200 else 1.0)
+        intent = HandIntent(t_s=t, v_lateral_m_s=v * np.array([1.0, 1.0, 0.0]), v_axial_m_s=v * np.array([0.0, 0.0, 1.0]),
+                            tremor_m=rng.normal(size=3) * 2e-5, tremor_v_m_s=rng.normal(size=3) * 1e-3, pedal=True,
+                            done=False, hand_gain=1.0 + 0.05 * np.sin(t), motor_noise=rng.normal(size=3))
+        world.robot.R = np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rng.normal(size=3) * 0.1))).reshape(3, 3)
+        world.robot.v = v * 0.9
+        fused.update(intent, world, 0.005)  # type: ignore[arg-type]
+        ref._update_objects(intent, world, 0.005)  # type: ignore[arg-type]
+        a, b = fused.sensor_wrench(), ref.sensor_wrench()
+        assert a is not b and a is not fused._lead
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 + res.max())  # at most one step where rounding tips it
+        exact += bool(np.array_equal(a, b))
+        np.testing.assert_allclose(fused.hand.lead_m, ref.hand.lead_m, rtol=1e-12, atol=1e-18)
+    assert exact >= 395
+    assert np.abs(fused.sensor_wrench()[:3]).max() > 0.05  # the hand really pushes
+    # a reset relaxes the grip in the kernel's state too
+    fused.reset(world)  # type: ignore[arg-type]
+    ref.reset(world)  # type: ignore[arg-type]
+    fused.update(intent, world, 0.005)  # type: ignore[arg-type]
+    ref._update_objects(intent, world, 0.005)  # type: ignore[arg-type]
+    np.testing.assert_allclose(fused.hand.lead_m, ref.hand.lead_m, rtol=1e-12, atol=1e-18)
+    with pytest.raises(ValueError):
+        bad = HandIntent(t_s=0.0, v_lateral_m_s=np.array([np.nan, 0.0, 0.0]), v_axial_m_s=np.zeros(3),
+                         tremor_m=np.zeros(3), tremor_v_m_s=np.zeros(3), pedal=True, done=False)
+        fused.update(bad, world, 0.005)  # type: ignore[arg-type]

@@ -23,7 +23,8 @@ from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import Profile
 from pcle_cli.sim.force_sensor import ForceSensor
 from pcle_cli.sim.world import World
-from pcle_cli.trial.devices_kernels import ANCHORED, HELD, PAR_SIZE, PEDAL, STATE_SIZE, mtm_device_tick
+from pcle_cli.trial.devices_kernels import (ANCHORED, HANDLE_PAR_SIZE, HELD, PAR_SIZE, PEDAL, STATE_SIZE,
+                                           handle_device_tick, mtm_device_tick)
 
 ZERO6 = np.zeros(6)
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -73,7 +74,15 @@ class ManualDevice:
 
 
 class HandleDevice:
-    """The hand on the SHER's handle, measured by the 6-DOF force/torque sensor."""
+    """The hand on the SHER's handle, measured by the 6-DOF force/torque sensor.
+
+    The tick's own arithmetic (the hand's force, its turn into the end-effector frame and the
+    sensor's reading) is one compiled kernel (:func:`pcle_cli.trial.devices_kernels.handle_device_tick`)
+    with the formulas of :class:`~pcle_cli.operator.hand.HandleImpedance` and
+    :class:`~pcle_cli.sim.force_sensor.ForceSensor`; the sensor's noise is drawn from its own
+    generator as before (the same stream). The hand's lead ``hand.lead_m`` is the kernel's
+    state (a view); a hand or sensor of another class runs through the objects.
+    """
 
     pedal = False
 
@@ -81,19 +90,58 @@ class HandleDevice:
         self.hand = HandleImpedance(profile.operator, profile.cooperative.alpha_um_s_per_n * 1e-6)
         self.sensor = ForceSensor(profile.cooperative, rng)
         self.reading = ZERO6.copy()
+        self._lead = np.zeros(3)
+        self._par = np.zeros(HANDLE_PAR_SIZE)
+        self._seen: tuple[object, ...] = (None,) * 4
 
     def reset(self, world: World) -> None:
         """Relax the grip."""
         self.hand.reset()
         self.reading = ZERO6.copy()
 
+    def _load(self) -> None:
+        """Copy the hand's lead and the hand's and the sensor's parameters into the kernel's arrays."""
+        hand, sensor, par = self.hand, self.sensor, self._par
+        cfg = hand.cfg
+        self._lead[:] = hand.lead_m
+        hand.lead_m = self._lead  # a view: the kernel moves the lead
+        par[0:6] = (hand.alpha, hand.k, hand.b, cfg.grip_time_constant_s, cfg.max_hand_force_n, cfg.motor_noise_fraction)
+        par[6:12] = sensor.bias
+        par[12:18] = sensor.noise_std
+        par[18:24] = sensor.resolution
+        self._seen = (hand.lead_m, sensor.bias, sensor.noise_std, sensor.resolution)
+
     def update(self, intent: HandIntent, world: World, dt_s: float) -> None:
         """The hand pushes; the sensor reads the wrench in the end-effector frame."""
+        hand, sensor = self.hand, self.sensor
+        if type(hand) is not HandleImpedance or type(sensor) is not ForceSensor:
+            self._update_objects(intent, world, dt_s)
+            return
+        seen = self._seen
+        if (hand.lead_m is not seen[0] or sensor.bias is not seen[1] or sensor.noise_std is not seen[2]
+                or sensor.resolution is not seen[3]):
+            self._load()
+        robot = world.robot
+        # the sensor frame is oriented as the tip frame (robot.handle_pose); the hand force does
+        # not depend on where the handle is, only on how fast it moves
+        r = robot.tip_pose()[1]
+        v = robot.tip_velocity()[0]
+        noise = sensor._rng.normal(0.0, 1.0, size=6)
+        reading = np.empty(6)  # a new array each tick: the loop keeps readings
+        if handle_device_tick(intent.v_lateral_m_s, intent.v_axial_m_s, intent.tremor_m, intent.tremor_v_m_s,
+                              intent.motor_noise, intent.hand_gain, dt_s, v, r, noise, self._lead, self._par,
+                              reading):
+            raise ValueError("ForceSensor.measure: the true value must be finite")
+        self.reading = reading
+
+    def _update_objects(self, intent: HandIntent, world: World, dt_s: float) -> None:
+        """:meth:`update` through the Python objects (any hand or sensor class)."""
         p, r = world.robot.handle_pose()
         v = world.robot.tip_velocity()[0]
         f_base = self.hand.force_n(intent, p, v, dt_s)
         fx, fy, fz = r.T.dot(f_base).tolist()  # .dot: the same BLAS product as @, sooner
         self.reading = self.sensor.measure([fx, fy, fz, 0.0, 0.0, 0.0])
+        self._seen = (None,) * 4
 
     def sensor_wrench(self) -> np.ndarray:
         """Latest sensor reading [N, N m], end-effector frame."""

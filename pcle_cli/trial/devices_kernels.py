@@ -244,3 +244,57 @@ def mtm_device_tick(kin: Array, v_lat: Array, v_ax: Array, tremor: Array, tremor
         x = out[3 + i] if finite else 0.0
         out[3 + i] = -e if x < -e else (e if x > e else x)
     return code
+
+
+#: Length of :func:`handle_device_tick`'s parameter vector.
+HANDLE_PAR_SIZE = 24
+
+
+@kernel
+def handle_device_tick(v_lat: Array, v_ax: Array, tremor: Array, tremor_v: Array, noise: Array, hand_gain: float,
+                       dt_s: float, handle_v: Array, R: Array, sensor_noise: Array, lead: Array, par: Array,
+                       out: Array) -> int:  # pragma: no cover - compiled
+    """One cooperative tick of :class:`~pcle_cli.trial.devices.HandleDevice`: hand force, then the sensor.
+
+    The hand's force (:meth:`~pcle_cli.operator.hand.HandleImpedance.force_n`, base frame; its
+    lead ``lead`` (3,) is updated in place), turned into the end-effector frame (``R^T f``), and
+    the sensor's reading of ``[f; 0]`` (:meth:`~pcle_cli.sim.force_sensor.NoisyQuantisedSensor.measure`
+    with the unit normal draws ``sensor_noise`` (6,)) into ``out`` (6,). ``par``: ``[0]`` alpha
+    (m/s/N), ``[1]`` hand stiffness, ``[2]`` hand damping, ``[3]`` grip time constant (s),
+    ``[4]`` max hand force (N), ``[5]`` motor-noise fraction, ``[6:12]`` sensor bias, ``[12:18]``
+    noise std, ``[18:24]`` resolution (0: none). Returns 1 when the true wrench is not finite
+    (``out`` is then not written), else 0.
+    """
+    alpha, k, b, tau_g, f_max, mnf = par[0], par[1], par[2], par[3], par[4], par[5]
+    u0, u1, u2 = v_lat[0] + v_ax[0], v_lat[1] + v_ax[1], v_lat[2] + v_ax[2]
+    t0, t1, t2 = hand_gain * u0 / alpha / k, hand_gain * u1 / alpha / k, hand_gain * u2 / alpha / k
+    a = 1.0 - math.exp(-dt_s / tau_g)
+    d0, d1, d2 = lead[0] + a * (t0 - lead[0]), lead[1] + a * (t1 - lead[1]), lead[2] + a * (t2 - lead[2])
+    lim = f_max / k
+    nd = _norm3(d0, d1, d2)
+    if nd > lim:
+        s_ = lim / nd
+        d0, d1, d2 = d0 * s_, d1 * s_, d2 * s_
+    lead[0], lead[1], lead[2] = d0, d1, d2
+    sdn = mnf * k * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    f0 = k * (d0 + tremor[0]) + b * (u0 + tremor_v[0] - handle_v[0]) + sdn * noise[0]
+    f1 = k * (d1 + tremor[1]) + b * (u1 + tremor_v[1] - handle_v[1]) + sdn * noise[1]
+    f2 = k * (d2 + tremor[2]) + b * (u2 + tremor_v[2] - handle_v[2]) + sdn * noise[2]
+    nf = _norm3(f0, f1, f2)
+    if nf > f_max:
+        s_ = f_max / nf
+        f0, f1, f2 = f0 * s_, f1 * s_, f2 * s_
+    w = np.empty(6)
+    w[0] = R[0, 0] * f0 + R[1, 0] * f1 + R[2, 0] * f2
+    w[1] = R[0, 1] * f0 + R[1, 1] * f1 + R[2, 1] * f2
+    w[2] = R[0, 2] * f0 + R[1, 2] * f1 + R[2, 2] * f2
+    w[3] = w[4] = w[5] = 0.0
+    if not math.isfinite(w[0] + w[1] + w[2]):
+        return 1
+    for i in range(6):
+        x = w[i] + par[6 + i] + sensor_noise[i] * par[12 + i]
+        res = par[18 + i]
+        if res > 0:
+            x = np.rint(x / res) * res
+        out[i] = x
+    return 0

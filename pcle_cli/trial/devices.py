@@ -22,6 +22,7 @@ from pcle_cli.operator.hand import HandleImpedance, ManualHand, MTMHand
 from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import Profile
 from pcle_cli.sim.force_sensor import ForceSensor
+from pcle_cli.sim.mtm_kernels import state_size
 from pcle_cli.sim.world import World
 from pcle_cli.trial.devices_kernels import (ANCHORED, HANDLE_PAR_SIZE, HELD, PAR_SIZE, PEDAL, STATE_SIZE,
                                            handle_device_tick, mtm_device_tick)
@@ -93,6 +94,9 @@ class HandleDevice:
         self._lead = np.zeros(3)
         self._par = np.zeros(HANDLE_PAR_SIZE)
         self._seen: tuple[object, ...] = (None,) * 4
+        # load the kernel now (setup) rather than at the first tick
+        z3, par = np.zeros(3), np.ones(HANDLE_PAR_SIZE)
+        handle_device_tick(z3, z3, z3, z3, z3, 1.0, 0.005, z3, np.eye(3), np.zeros(6), np.zeros(3), par, np.empty(6))
 
     def reset(self, world: World) -> None:
         """Relax the grip."""
@@ -178,6 +182,10 @@ class MTMDevice:
         self._out = np.zeros(3 + n)
         self._seen: tuple[object, ...] = (None,) * 6  # the hand's and the mapping's state the kernel holds
         self._code = -1  # the kernel's last answer (-1: none since the last load)
+        # load the kernel now (setup) rather than at the first tick
+        z3, par = np.zeros(3), np.ones(PAR_SIZE + n)
+        mtm_device_tick(np.zeros(state_size(n)), z3, z3, z3, z3, z3, 1.0, 0.005, z3, np.eye(3),
+                        np.zeros(STATE_SIZE), par, np.empty(3 + n))
 
     # ------------------------------------------------------------------ kernel state
     def _load(self) -> None:

@@ -208,7 +208,10 @@ def test_tracking_error_and_haptics_bit_identical(R: np.ndarray) -> None:
         R_mtm = R @ R_sher @ rot_from_rodrigues(rng.normal(size=3) * 10.0 ** rng.uniform(-9, -1))
         eps, theta = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher)
         eps_ref, theta_ref = ref_tracking_error(0.015, R, p_m0, p_s0, p_mtm, R_mtm, p_sher, R_sher)
-        assert _same(eps, eps_ref) and _same(theta, theta_ref)
+        # the compiled tracking error: the same formulas, rounding apart (angles to 1e-15 rad
+        # absolute: a tiny rotation's vector carries the products' rounding of R_err)
+        np.testing.assert_allclose(eps, eps_ref, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(theta, theta_ref, rtol=1e-12, atol=1e-15)
         e_m, th_m = m.error_in_mtm(eps, theta)
         assert _same(e_m, R @ eps / 0.015) and _same(th_m, R @ theta)
         assert _same(m.error_in_mtm(eps, theta, unscale=False)[0], R @ eps)
@@ -218,7 +221,7 @@ def test_tracking_error_and_haptics_bit_identical(R: np.ndarray) -> None:
         J, tau = rng.normal(size=(6, 7)), rng.normal(size=7)
         assert _same(haptic_torque(J, W, tau), J.T @ W + tau)
     _, theta_tool = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher, frame="tool")
-    assert _same(theta_tool, rodrigues(R_sher.T @ R.T.copy() @ R_mtm))
+    np.testing.assert_allclose(theta_tool, rodrigues(R_sher.T @ R.T.copy() @ R_mtm), rtol=1e-12, atol=1e-15)
 
 
 # ---------------------------------------------------------------- force sensor

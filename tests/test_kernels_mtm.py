@@ -266,3 +266,44 @@ def test_fused_handle_device_matches_the_python_objects() -> None:
         bad = HandIntent(t_s=0.0, v_lateral_m_s=np.array([np.nan, 0.0, 0.0]), v_axial_m_s=np.zeros(3),
                          tremor_m=np.zeros(3), tremor_v_m_s=np.zeros(3), pedal=True, done=False)
         fused.update(bad, world, 0.005)  # type: ignore[arg-type]
+
+
+def test_compiled_tracking_error_and_desired_velocity() -> None:
+    """TeleopMapping.tracking_error and desired_velocity (kernels) against the vector formulas, near pi too."""
+    from scipy.spatial.transform import Rotation
+
+    from pcle_cli.control.spatial import rodrigues
+    from pcle_cli.control.teleop import TeleopMapping, desired_velocity
+
+    rng = np.random.default_rng(12)
+    R = Rotation.from_euler("xyz", [10.0, -5.0, 30.0], degrees=True).as_matrix()
+    m = TeleopMapping(0.015, R)
+    p_m0, p_s0 = rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.01
+    m.anchor(p_m0, p_s0)
+    far = 0
+    for k in range(300):
+        p_mtm, p_sher = p_m0 + rng.normal(size=3) * 0.01, p_s0 + rng.normal(size=3) * 1e-4
+        R_sher = Rotation.from_rotvec(rng.normal(size=3) * 0.3).as_matrix()
+        w = rng.normal(size=3)
+        angle = np.pi * 0.999 if k % 3 == 0 else rng.uniform(0.0, 2.5)  # every third one past the closed form
+        R_mtm = R @ R_sher @ Rotation.from_rotvec(w / np.linalg.norm(w) * angle).as_matrix()
+        R_err = R_sher.T @ R.T @ R_mtm
+        far += 0.5 * (np.trace(R_err) - 1.0) <= -0.99
+        for frame in ("base", "tool"):
+            eps, theta = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher, frame=frame)
+            np.testing.assert_allclose(eps, 0.015 * (R.T @ (p_mtm - p_m0)) - (p_sher - p_s0), rtol=1e-12, atol=1e-18)
+            th = rodrigues(R_err)
+            np.testing.assert_allclose(theta, R_sher @ th if frame == "base" else th, rtol=1e-9, atol=1e-12)
+        for lim_v, lim_w in ((None, None), (2e-3, None), (None, 0.5), (1e-4, 1e-2)):
+            xd = desired_velocity(eps, theta, 0.005, max_linear_m_s=lim_v, max_angular_rad_s=lim_w)
+            v, om = eps / 0.005, theta / 0.005
+            if lim_v is not None and np.linalg.norm(v) > lim_v:
+                v = v * (lim_v / np.linalg.norm(v))
+            if lim_w is not None and np.linalg.norm(om) > lim_w:
+                om = om * (lim_w / np.linalg.norm(om))
+            np.testing.assert_allclose(xd, np.concatenate([v, om]), rtol=1e-12, atol=1e-18)
+    assert far >= 90
+    with pytest.raises(ValueError):
+        m.tracking_error(p_mtm, R_mtm, p_sher, R_sher, frame="probe")  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        desired_velocity(eps, theta, 0.0)

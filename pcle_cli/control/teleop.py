@@ -31,13 +31,75 @@ from numpy.typing import ArrayLike, NDArray
 from pcle_cli.control.floats import floats3 as _floats3
 from pcle_cli.control.floats import rotate3 as _rotate3
 from pcle_cli.control.spatial import is_rotation, rodrigues
+from pcle_cli.jit import kernel
 
 Array = NDArray[np.float64]
 _I3 = np.eye(3)
+_F64 = np.dtype(np.float64)
 
 
 def _vec3(v: ArrayLike) -> Array:
     return np.asarray(v, dtype=float).reshape(3).copy()
+
+
+def _arr(v: ArrayLike, shape: tuple[int, ...]) -> Array:
+    """``v`` as a float64 array of ``shape`` for a kernel (the array itself when it already is one)."""
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == shape:
+        return v
+    return np.asarray(v, dtype=float).reshape(shape)
+
+
+@kernel
+def _tracking_error_kernel(p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Array, p_mtm0: Array, p_sher0: Array,
+                           R_inv: Array, beta: float, tool: bool, out: Array) -> int:  # pragma: no cover - compiled
+    """:meth:`TeleopMapping.tracking_error` (not clutched) into ``out``: ``[eps (3,), theta (3,), R_err (9,)]``.
+
+    Returns 1 when ``R_err`` is outside the closed form's range (near pi, or not a rotation):
+    ``theta`` is then not written and the caller takes :func:`~pcle_cli.control.spatial.rodrigues`
+    of ``out[6:15]``.
+    """
+    d0, d1, d2 = p_mtm[0] - p_mtm0[0], p_mtm[1] - p_mtm0[1], p_mtm[2] - p_mtm0[2]
+    for i in range(3):
+        out[i] = beta * (R_inv[i, 0] * d0 + R_inv[i, 1] * d1 + R_inv[i, 2] * d2) - (p_sher[i] - p_sher0[i])
+    # R_err = (R_SHER^T R^-1) R_MTM, the product in the order written in the Python form
+    A = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = R_sher[0, i] * R_inv[0, j] + R_sher[1, i] * R_inv[1, j] + R_sher[2, i] * R_inv[2, j]
+    for i in range(3):
+        for j in range(3):
+            out[6 + 3 * i + j] = A[i, 0] * R_mtm[0, j] + A[i, 1] * R_mtm[1, j] + A[i, 2] * R_mtm[2, j]
+    c = 0.5 * (out[6] + out[10] + out[14] - 1.0)
+    if not (-0.99 < c <= 1.0 + 1e-12):
+        return 1
+    w0 = 0.5 * (out[13] - out[11])
+    w1 = 0.5 * (out[8] - out[12])
+    w2 = 0.5 * (out[9] - out[7])
+    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if s >= 1e-12:
+        f = math.atan2(s, min(c, 1.0)) / s
+        w0, w1, w2 = w0 * f, w1 * f, w2 * f
+    if tool:
+        out[3], out[4], out[5] = w0, w1, w2
+    else:
+        for i in range(3):
+            out[3 + i] = R_sher[i, 0] * w0 + R_sher[i, 1] * w1 + R_sher[i, 2] * w2
+    return 0
+
+
+@kernel
+def _desired_velocity_kernel(eps: Array, theta: Array, dt_s: float, max_linear: float, max_angular: float,
+                             out: Array) -> None:  # pragma: no cover - compiled
+    """:func:`desired_velocity` into ``out`` (6,); an infinite limit clamps nothing."""
+    for i in range(3):
+        out[i] = eps[i] / dt_s
+        out[3 + i] = theta[i] / dt_s
+    for k in (0, 3):
+        limit = max_linear if k == 0 else max_angular
+        n = math.sqrt(out[k] * out[k] + out[k + 1] * out[k + 1] + out[k + 2] * out[k + 2])
+        if n > limit:
+            f = limit / n
+            out[k], out[k + 1], out[k + 2] = out[k] * f, out[k + 1] * f, out[k + 2] * f
 
 
 def _rotvec(R: Array) -> Array:
@@ -177,19 +239,15 @@ class TeleopMapping:
                 return np.zeros(3), np.zeros(3)
             return self._p_hold - _vec3(p_sher), np.zeros(3)
         assert self._p_mtm0 is not None and self._p_sher0 is not None
-        # element by element on Python floats as the vector formula (bit-identical to it)
-        dp_mtm = [a - b for a, b in zip(_floats3(p_mtm), self._p_mtm0.tolist())]
-        beta = self.beta
-        eps = np.array([beta * d - (a - b) for d, a, b in
-                        zip(_rotate3(self._R_inv, self._R_identity, dp_mtm), _floats3(p_sher), self._p_sher0.tolist())])
-        Rs = np.asarray(R_sher, dtype=float).reshape(3, 3)
-        R_err_tool = Rs.T.dot(self._R_inv).dot(np.asarray(R_mtm, dtype=float).reshape(3, 3))
-        theta = _rotvec(R_err_tool)
-        if frame == "base":
-            theta = Rs.dot(theta)
-        elif frame != "tool":
+        if frame not in ("base", "tool"):
             raise ValueError(f"frame must be 'base' or 'tool', got {frame!r}")
-        return eps, theta
+        out = np.empty(15)
+        Rs = _arr(R_sher, (3, 3))
+        if _tracking_error_kernel(_arr(p_mtm, (3,)), _arr(R_mtm, (3, 3)), _arr(p_sher, (3,)), Rs, self._p_mtm0,
+                                  self._p_sher0, self._R_inv, self.beta, frame == "tool", out):
+            theta = rodrigues(out[6:15].reshape(3, 3))  # near pi: scipy's quaternion route
+            return out[0:3], (Rs.dot(theta) if frame == "base" else theta)
+        return out[0:3], out[3:6]
 
     def error_in_mtm(self, eps: ArrayLike, theta: ArrayLike, unscale: bool = True) -> tuple[Array, Array]:
         """Map a SHER-base tracking error into the MTM base frame (for haptics).
@@ -218,13 +276,10 @@ def desired_velocity(
     the linear (angular) part is scaled down to at most ``max_linear_m_s``
     (``max_angular_rad_s``), keeping its direction; the QP applies the joint limits anyway.
     """
-    if not (np.isfinite(dt_s) and dt_s > 0):
+    if not (math.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s must be positive, got {dt_s}")
-    v = _vec3(eps) / dt_s
-    w = _vec3(theta) / dt_s
-    for part, limit in ((v, max_linear_m_s), (w, max_angular_rad_s)):
-        if limit is not None:
-            n = math.sqrt(part.dot(part))  # np.linalg.norm of a 1-D array: sqrt of the same BLAS dot
-            if n > limit:
-                part *= limit / n
-    return np.concatenate([v, w])
+    out = np.empty(6)
+    _desired_velocity_kernel(_arr(eps, (3,)), _arr(theta, (3,)), float(dt_s),
+                             math.inf if max_linear_m_s is None else float(max_linear_m_s),
+                             math.inf if max_angular_rad_s is None else float(max_angular_rad_s), out)
+    return out

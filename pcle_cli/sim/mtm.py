@@ -56,7 +56,7 @@ class VirtualMTM:
         #: Keep the joint-state read until :meth:`mark_stepped` (set by an owner that calls it
         #: after every step of this arm's client, as the world does); off: every read asks PyBullet.
         self.cache_reads = False
-        self._state_read: tuple[tuple[float, ...], Array] | None = None
+        self._state_read: Array | None = None
         cfg = cfg or TeleopConfig()
         self.client = int(client_id)
         self.base_position_m = np.asarray(cfg.mtm_base_xyz_m, dtype=float)
@@ -318,11 +318,13 @@ class VirtualMTM:
 
     def _send_force(self) -> None:
         if self._f_nonzero:
-            # The point of application is PyBullet's own link frame, as the last step left it
-            # (the tip link's origin is its centre of mass, so the force adds no torque there);
-            # the arm's own forward kinematics at the joint state read after that step is a
-            # step ahead of it (~1 um at the hand's speeds), so it cannot stand in. The MTM
-            # base is only translated in the world, so base-frame vectors are world vectors.
+            # The point of application is PyBullet's own link frame as the last step left it
+            # (the tip link's origin, also its centre of mass; reported in single precision,
+            # ~0.1 um off, a lever of no consequence). The arm's own forward kinematics at the
+            # joint state read after that step is a step ahead of it (~1 um at the hand's
+            # speeds), so it cannot stand in, and the re-sends between control ticks have no
+            # read of their own. The MTM base is only translated in the world, so base-frame
+            # vectors are world vectors.
             pos = p.getLinkState(self.body, self.tip_link, physicsClientId=self.client)[4]
             p.applyExternalForce(self.body, self.tip_link, self._f_list, pos, p.WORLD_FRAME,
                                  physicsClientId=self.client)

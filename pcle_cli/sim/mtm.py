@@ -167,7 +167,13 @@ class VirtualMTM:
         The input of the haptic kernel (layout in :mod:`pcle_cli.sim.mtm_kernels`); the kept
         array itself: do not modify it, do not keep it past the tick.
         """
-        return self._kinematics(self._read())
+        st = self._state_read  # _kinematics(_read()), inlined: the haptic tick's path
+        if st is None:
+            st = self._read()
+        if st is not self._kin_read:
+            mtm_state(st, self._dh, self._inertial, self.gravity_m_s2, self._kin)
+            self._kin_read = st
+        return self._kin
 
     def tip_pose(self) -> tuple[Array, Array]:
         """Handle pose ``(p (3,) m, R (3, 3))`` in the MTM base frame.

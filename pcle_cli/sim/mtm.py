@@ -16,10 +16,8 @@ a doubled force).
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
-import struct
 import tempfile
 
 import numpy as np
@@ -27,7 +25,8 @@ import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import TeleopConfig
-from pcle_cli.sim.mtm_urdf import MTM_DH, dh_forward_kinematics, mtm_urdf_cached
+from pcle_cli.sim.mtm_kernels import dh_array, mtm_state, state_size
+from pcle_cli.sim.mtm_urdf import MTM_DH, gravity_table, mtm_urdf_cached
 
 Array = NDArray[np.float64]
 
@@ -35,6 +34,8 @@ Array = NDArray[np.float64]
 MTM_HOME_Q = np.zeros(len(MTM_DH))
 #: Below this magnitude a handful of values and their sum are surely finite.
 _HUGE = 1e300
+_TORQUE_CONTROL = p.TORQUE_CONTROL
+_WORLD_FRAME = p.WORLD_FRAME
 
 
 class VirtualMTM:
@@ -48,20 +49,14 @@ class VirtualMTM:
     """
 
     def __init__(self, client_id: int, cfg: TeleopConfig | None = None, q0: ArrayLike | None = None) -> None:
-        # pure functions of the joint state, cached by its exact bytes (several reads per control tick);
-        # the cached arrays are read-only, the public getters return copies
-        self._fk_key: bytes = b""
-        self._fk: tuple[Array, Array] = (np.zeros(3), np.eye(3))
-        self._jac_key: bytes = b""
-        self._jac: Array = np.zeros((6, 0))
-        self._grav_key: bytes = b""
-        self._grav: Array = np.zeros(0)
-        self._vel_key: bytes = b""
-        self._vel: Array = np.zeros(6)
+        # the arm's state vector (pose, twist, Jacobian, gravity torque: pcle_cli.sim.mtm_kernels),
+        # a pure function of one joint-state read, kept with the read it belongs to (the loop asks
+        # several times per control tick); the public getters copy
+        self._kin_read: object = None
         #: Keep the joint-state read until :meth:`mark_stepped` (set by an owner that calls it
         #: after every step of this arm's client, as the world does); off: every read asks PyBullet.
         self.cache_reads = False
-        self._state_read: tuple[list[float], list[float], bytes] | None = None
+        self._state_read: Array | None = None
         cfg = cfg or TeleopConfig()
         self.client = int(client_id)
         self.base_position_m = np.asarray(cfg.mtm_base_xyz_m, dtype=float)
@@ -79,7 +74,18 @@ class VirtualMTM:
                 physicsClientId=self.client,
             )
         self.n = p.getNumJoints(self.body, physicsClientId=self.client)
-        self._pack = struct.Struct(f"={self.n}d").pack  # cache keys: the exact bytes of n doubles
+        if self.n != len(MTM_DH):
+            raise ValueError(f"the MTM URDF has {self.n} joints, the DH table {len(MTM_DH)}")
+        self._dh = dh_array(MTM_DH).copy()  # writable arrays: the fastest kernel dispatch
+        self._inertial = gravity_table(MTM_DH).copy()
+        self._kin_size = state_size(self.n)
+        self._kin = np.zeros(self._kin_size)
+        self._jv = slice(18, 18 + 6 * self.n)  # the Jacobian in the state vector
+        self._tg = slice(18 + 6 * self.n, 18 + 7 * self.n)  # the gravity torque
+        #: Gravity of the arm's client (m/s^2), read from PyBullet here; call :meth:`refresh_gravity`
+        #: after changing it.
+        self.gravity_m_s2 = np.zeros(3)
+        self.refresh_gravity()
         self.joints = list(range(self.n))
         self.tip_link = self.n - 1
         self.q_lower = np.array([lk.q_min_rad for lk in MTM_DH])
@@ -125,21 +131,49 @@ class VirtualMTM:
         states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
         return np.array([s[1] for s in states])
 
-    def _read(self) -> tuple[list[float], list[float]]:
-        """Joint positions and velocities (n,) as floats, from one PyBullet read (do not modify them)."""
-        q, qd, _ = self._read_keyed()
-        return q, qd
+    def refresh_gravity(self) -> None:
+        """Read the gravity of the arm's PyBullet client again (for the gravity torque)."""
+        prm = p.getPhysicsEngineParameters(physicsClientId=self.client)
+        self.gravity_m_s2[:] = (prm["gravityAccelerationX"], prm["gravityAccelerationY"], prm["gravityAccelerationZ"])
+        self._kin_read = None
 
-    def _read_keyed(self) -> tuple[list[float], list[float], bytes]:
-        """:meth:`_read` and the cache key of ``q``; kept until :meth:`mark_stepped` when ``cache_reads``."""
+    def _read(self) -> Array:
+        """One joint-state read ``[q; qd]`` (2n,) (do not modify it).
+
+        Kept until :meth:`mark_stepped` when ``cache_reads``; the array object itself identifies
+        the read (the state vector is kept with it).
+        """
         st = self._state_read
         if st is None:
-            states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-            q = [s[0] for s in states]
-            st = (q, [s[1] for s in states], self._pack(*q))
+            q, qd, _, _ = zip(*p.getJointStates(self.body, self.joints, physicsClientId=self.client))
+            st = np.array(q + qd)
             if self.cache_reads:
                 self._state_read = st
         return st
+
+    def _kinematics(self, st: Array) -> Array:
+        """The state vector (:mod:`pcle_cli.sim.mtm_kernels`) of the read ``st``.
+
+        One buffer, rewritten at each new read: do not modify it or keep it (the getters copy).
+        """
+        if st is not self._kin_read:
+            mtm_state(st, self._dh, self._inertial, self.gravity_m_s2, self._kin)  # one buffer, rewritten
+            self._kin_read = st
+        return self._kin
+
+    def haptic_vector(self) -> Array:
+        """The state vector of the current state (pose, twist, Jacobian, gravity torque), one read.
+
+        The input of the haptic kernel (layout in :mod:`pcle_cli.sim.mtm_kernels`); the kept
+        array itself: do not modify it, do not keep it past the tick.
+        """
+        st = self._state_read  # _kinematics(_read()), inlined: the haptic tick's path
+        if st is None:
+            st = self._read()
+        if st is not self._kin_read:
+            mtm_state(st, self._dh, self._inertial, self.gravity_m_s2, self._kin)
+            self._kin_read = st
+        return self._kin
 
     def tip_pose(self) -> tuple[Array, Array]:
         """Handle pose ``(p (3,) m, R (3, 3))`` in the MTM base frame.
@@ -148,19 +182,8 @@ class VirtualMTM:
         same kinematics as the loaded URDF; PyBullet's ``getLinkState`` rounds link frames
         to single precision, about 0.1 um here).
         """
-        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        q = [s[0] for s in states]
-        pos, R = self._pose_at(q, self._pack(*q))
-        return pos.copy(), R.copy()
-
-    def _pose_at(self, q: list[float], key: bytes) -> tuple[Array, Array]:
-        """The handle pose at ``q`` (n,), cached by the exact joint values (``key``); read-only arrays."""
-        if key != self._fk_key:
-            M = dh_forward_kinematics(np.array(q))
-            pos, R = M[:3, 3].copy(), M[:3, :3].copy()
-            pos.flags.writeable = R.flags.writeable = False
-            self._fk_key, self._fk = key, (pos, R)
-        return self._fk
+        c = self._kinematics(self._read())[0:12].copy()
+        return c[0:3], c[3:12].reshape(3, 3)
 
     def link_state_pose(self) -> tuple[Array, Array]:
         """The handle pose as PyBullet reports it (single precision), MTM base frame."""
@@ -170,66 +193,68 @@ class VirtualMTM:
 
     def tip_velocity(self) -> Array:
         """Handle twist ``[v (m/s); w (rad/s)]`` (6,) in the MTM base frame (``J qd``)."""
-        q, qd = self._read()
-        return self._velocity_at(q, qd, self._pack(*q), self._pack(*qd)).copy()
-
-    def _velocity_at(self, q: list[float], qd: list[float], key: bytes, key_d: bytes) -> Array:
-        """The handle twist at ``(q, qd)``, cached by the exact joint state; read-only array."""
-        if key + key_d != self._vel_key:
-            vel = self._jacobian_at(q, key).dot(np.array(qd))  # the same BLAS product as ``J @ qd``
-            vel.flags.writeable = False
-            self._vel_key, self._vel = key + key_d, vel
-        return self._vel
+        return self._kinematics(self._read())[12:18].copy()
 
     def tip_state(self) -> tuple[Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,))``: :meth:`tip_pose` and :meth:`tip_velocity` from one PyBullet read."""
-        q, qd, key = self._read_keyed()
-        pos, R = self._pose_at(q, key)
-        return pos.copy(), R.copy(), self._velocity_at(q, qd, key, self._pack(*qd)).copy()
+        c = self._kinematics(self._read())[0:18].copy()
+        return c[0:3], c[3:12].reshape(3, 3), c[12:18]
 
     def haptic_state(self) -> tuple[Array, Array, Array, Array, Array]:
         """``(p (3,), R (3, 3), twist (6,), J (6, n), tau_gc (n,))`` at the current state, one PyBullet read.
 
         The values of :meth:`tip_pose`, :meth:`tip_velocity`, :meth:`jacobian` and
-        :meth:`gravity_torque`, for the haptic controller's tick; the arrays are the
-        read-only cached ones (copy them to modify).
+        :meth:`gravity_torque`, for the haptic controller's tick (read-only arrays).
         """
-        q, qd, key = self._read_keyed()
-        pos, R = self._pose_at(q, key)
-        return pos, R, self._velocity_at(q, qd, key, self._pack(*qd)), self._jacobian_at(q, key), \
-            self._gravity_at(q, key)
+        c = self._kinematics(self._read()).copy()
+        c.flags.writeable = False
+        return c[0:3], c[3:12].reshape(3, 3), c[12:18], c[self._jv].reshape(6, self.n), c[self._tg]
 
     def jacobian(self, q: ArrayLike | None = None) -> Array:
         """Geometric Jacobian (6, n) of the handle in the MTM base (rows ``[v; w]``).
 
-        At ``q`` if given (the arm's state is not changed), else at the current state.
+        At ``q`` if given (the arm's state is not changed), else at the current state. The
+        DH table's Jacobian (:mod:`pcle_cli.sim.mtm_kernels`), which agrees with PyBullet's
+        ``calculateJacobian`` of the loaded URDF to ~1e-15 (``tests/test_kernels_mtm.py``).
         """
-        ql = self._read()[0] if q is None else np.asarray(q, dtype=float).reshape(self.n).tolist()
-        return self._jacobian_at(ql, self._pack(*ql)).copy()
+        if q is None:
+            return self._kinematics(self._read())[self._jv].reshape(6, self.n).copy()
+        return self.state_at(q)[self._jv].reshape(6, self.n).copy()
 
-    def _jacobian_at(self, q: list[float], key: bytes) -> Array:
-        """The Jacobian at ``q`` (n,), cached by the exact joint values (``key``); read-only array."""
-        if key != self._jac_key:
-            lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], q, self._zeros,
-                                           self._zeros, physicsClientId=self.client)
-            jac = np.fromiter(itertools.chain(*lin, *ang), dtype=float, count=6 * self.n).reshape(6, self.n)
-            jac.flags.writeable = False
-            self._jac_key, self._jac = key, jac
-        return self._jac
+    def state_at(self, q: ArrayLike, qd: ArrayLike | None = None) -> Array:
+        """The state vector (pose, twist, Jacobian, gravity torque) at ``(q, qd)`` (a new array).
+
+        The arm's state is not changed; ``qd`` defaults to zero.
+        """
+        qqd = np.zeros(2 * self.n)
+        qqd[: self.n] = np.asarray(q, dtype=float).reshape(self.n)
+        if qd is not None:
+            qqd[self.n:] = np.asarray(qd, dtype=float).reshape(self.n)
+        out = np.empty(self._kin_size)
+        mtm_state(qqd, self._dh, self._inertial, self.gravity_m_s2, out)
+        return out
+
+    def pybullet_jacobian(self, q: ArrayLike) -> Array:
+        """PyBullet's ``calculateJacobian`` of the handle at ``q`` (6, n) (the model of record, for checks)."""
+        ql = np.asarray(q, dtype=float).reshape(self.n).tolist()
+        lin, ang = p.calculateJacobian(self.body, self.tip_link, [0.0, 0.0, 0.0], ql, self._zeros,
+                                       self._zeros, physicsClientId=self.client)
+        return np.array([*lin, *ang], dtype=float).reshape(6, self.n)
 
     def gravity_torque(self) -> Array:
-        """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration."""
-        q = self._read()[0]
-        return self._gravity_at(q, self._pack(*q)).copy()
+        """Gravity-compensation torques (n,), N m: inverse dynamics at zero velocity and acceleration.
 
-    def _gravity_at(self, q: list[float], key: bytes) -> Array:
-        """The gravity torques at ``q`` (n,), cached by the exact joint values (``key``); read-only array."""
-        if key != self._grav_key:
-            tau = np.array(p.calculateInverseDynamics(self.body, q, self._zeros, self._zeros,
-                                                      physicsClientId=self.client), dtype=float)
-            tau.flags.writeable = False
-            self._grav_key, self._grav = key, tau
-        return self._grav
+        From the URDF's link masses and centres of mass (:mod:`pcle_cli.sim.mtm_kernels`); it
+        agrees with PyBullet's ``calculateInverseDynamics`` to ~1e-15 N m
+        (:meth:`pybullet_gravity_torque`, ``tests/test_kernels_mtm.py``).
+        """
+        return self._kinematics(self._read())[self._tg].copy()
+
+    def pybullet_gravity_torque(self, q: ArrayLike) -> Array:
+        """PyBullet's ``calculateInverseDynamics`` at ``q`` with zero velocity and acceleration (for checks)."""
+        ql = np.asarray(q, dtype=float).reshape(self.n).tolist()
+        return np.array(p.calculateInverseDynamics(self.body, ql, self._zeros, self._zeros,
+                                                   physicsClientId=self.client), dtype=float)
 
     # ------------------------------------------------------------------ actuation
     def apply_torque(self, tau: ArrayLike) -> None:
@@ -260,6 +285,19 @@ class VirtualMTM:
         self._f_nonzero = f != [0.0, 0.0, 0.0]
         self._send_force()
 
+    def apply_commands(self, f_base: list[float], tau: list[float]) -> None:
+        """:meth:`apply_hand_force` then :meth:`apply_torque` for commands already checked.
+
+        For the haptic kernel (``pcle_cli.trial.devices_kernels``), which gives a finite hand
+        force (3,) and a finite torque (n,) clipped to the efforts, as floats; both are held
+        as given (the lists are kept: do not modify them).
+        """
+        self._f_list = f_base
+        self._f_nonzero = f_base != [0.0, 0.0, 0.0]
+        self._send_force()
+        self._tau_list = tau
+        self._send_torque()
+
     def pre_step(self) -> None:
         """Re-send the held commands before a physics step (see the module doc).
 
@@ -267,12 +305,17 @@ class VirtualMTM:
         is re-sent only when :meth:`apply_torque` (:meth:`apply_hand_force`) was not called
         since the last ``pre_step``.
         """
-        if not self._tau_sent:
-            self._send_torque()
-        if not self._f_sent:
-            self._send_force()
-        self._tau_sent = False
-        self._f_sent = False
+        if self._tau_sent:
+            self._tau_sent = False
+        else:
+            p.setJointMotorControlArray(self.body, self.joints, _TORQUE_CONTROL, forces=self._tau_list,
+                                        physicsClientId=self.client)
+        if self._f_sent:
+            self._f_sent = False
+        elif self._f_nonzero:
+            body, link, client = self.body, self.tip_link, self.client
+            pos = p.getLinkState(body, link, physicsClientId=client)[4]  # see _send_force
+            p.applyExternalForce(body, link, self._f_list, pos, _WORLD_FRAME, physicsClientId=client)
 
     def _send_torque(self) -> None:
         p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=self._tau_list,
@@ -281,8 +324,12 @@ class VirtualMTM:
 
     def _send_force(self) -> None:
         if self._f_nonzero:
-            # The point of application only needs PyBullet's own (single-precision) link frame
-            # of the last step; the MTM base is only translated in the world, so base-frame
+            # The point of application is PyBullet's own link frame as the last step left it
+            # (the tip link's origin, also its centre of mass; reported in single precision,
+            # ~0.1 um off, a lever of no consequence). The arm's own forward kinematics at the
+            # joint state read after that step is a step ahead of it (~1 um at the hand's
+            # speeds), so it cannot stand in, and the re-sends between control ticks have no
+            # read of their own. The MTM base is only translated in the world, so base-frame
             # vectors are world vectors.
             pos = p.getLinkState(self.body, self.tip_link, physicsClientId=self.client)[4]
             p.applyExternalForce(self.body, self.tip_link, self._f_list, pos, p.WORLD_FRAME,

@@ -19,6 +19,7 @@ from pcle_cli.operator.model import HandIntent
 from pcle_cli.profile import CooperativeConfig, OperatorConfig
 from pcle_cli.sim.force_sensor import ForceSensor
 from pcle_cli.sim.mtm_urdf import MTM_DH, _const_part, _rz, dh_forward_kinematics
+from pcle_cli.sim import tissue_kernels as tk
 from pcle_cli.sim.tissue import RetinaSurface
 
 ROT_Z90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -291,19 +292,30 @@ def _ref_height_slope(s: RetinaSurface, x: float, y: float) -> tuple[float, floa
     return (base + float(np.cos(arg) @ s._coef), bx - float(sn @ s._kx), by - float(sn @ s._ky))
 
 
+def _close_hs(got: tuple[float, float, float], want: tuple[float, float, float]) -> bool:
+    """Height to 1e-17 m and slope to 1e-15 (the compiled mode sums against numpy's dot products)."""
+    return abs(got[0] - want[0]) <= 1e-17 and abs(got[1] - want[1]) <= 1e-15 and abs(got[2] - want[2]) <= 1e-15
+
+
 @pytest.mark.parametrize("shape", ["sphere", "plane"])
-def test_ray_query_fast_path_bit_identical(shape: str) -> None:
-    """signed_ray_distance (floats, one bracket) = the general sampled path (ray_distance / from below)."""
+def test_ray_query_fast_path_matches_the_sampled_path(shape: str) -> None:
+    """The compiled height and slope = the numpy formulas to rounding; signed_ray_distance (compiled,
+    one bracket) = the general sampled path (ray_distance / from below) to 1e-12 m, misses alike."""
     s = RetinaSurface(0.011, 40e-6, 0.8e-3, np.random.default_rng(1), shape=shape)
     rng = np.random.default_rng(2)
+    compiled = 0
     for i in range(1500):
         xy = rng.normal(0.0, 2e-3, 2)
         x, y = float(xy[0]), float(xy[1])
-        assert s._height_slope_scalar(x, y) == _ref_height_slope(s, x, y)
-        assert s._height_slope_scalar(x, y) == _ref_height_slope(s, x, y)  # the memo
-        assert _same(s._height_scalar(x, y), s.height(x, y))
+        hs = s._height_slope_scalar(x, y)
+        assert _close_hs(hs, _ref_height_slope(s, x, y))
+        assert s._height_slope_scalar(x, y) == hs  # the memo
+        assert abs(s._height_scalar(x, y) - s.height(x, y)) <= 1e-17
+        assert s._height_scalar(x, y) == hs[0]  # height alone = the height of height-and-slope
         for zx, zy in ((0.0, y), (-0.0, y), (x, -0.0)):  # signed zeros are never served from the memo
-            assert _same(s._height_slope_scalar(zx, zy), _ref_height_slope(s, zx, zy))
+            got = s._height_slope_scalar(zx, zy)
+            want = _ref_height_slope(s, zx, zy)
+            assert _close_hs(got, want) and math.copysign(1.0, got[1]) == math.copysign(1.0, want[1])
         z = float(s.height(x, y)) + float(rng.normal(0.0, 1e-3))
         o = np.array([x, y, z])
         if i % 3 == 0:
@@ -313,8 +325,13 @@ def test_ray_query_fast_path_bit_identical(shape: str) -> None:
         else:
             d = rng.normal(0.0, 1.0, 3)
         got = s.signed_ray_distance(o, d)
+        compiled += tk.signed_ray(s._modes, s._params, x, y, z, *d.tolist()) == got
         if s.signed_height(o) > 0.0:
             want = s.ray_distance(o, d)
         else:
             want = -s.ray_distance_from_below(o, -d)
-        assert _same(got, want), (i, got, want)
+        if math.isinf(want):
+            assert got == want, (i, got, want)
+        else:
+            assert abs(got - want) <= 1e-12 and math.copysign(1.0, got) == math.copysign(1.0, want), (i, got, want)
+    assert compiled > 900  # the vertical and near-vertical rays take the kernel

@@ -282,8 +282,9 @@ def test_exact_stepping_agrees_with_pybullet_over_a_whole_trial() -> None:
     assert float(np.ptp(q["exact"][:, :3], axis=0).max()) > 1e-4  # the joints did move over the trial
 
 
-def test_kept_rotation_parts_equal_the_written_products(client) -> None:
-    """fk / handle_fk with the tilt-and-roll parts kept: the same bytes as the products written out."""
+def test_kinematics_kernel_equals_the_written_products(client) -> None:
+    """fk / handle_fk / jacobian (the kinematics kernel) against the products written out in numpy,
+    to rounding (1e-15 m, 1e-15); each call hands out a copy."""
     robot = _robot(client)
     cfg = robot.cfg
 
@@ -305,10 +306,13 @@ def test_kept_rotation_parts_equal_the_written_products(client) -> None:
         R = r_tilt @ rz(float(-q[4])) @ flip
         for got, arm in ((robot.fk(q), robot.lever_m), (robot.handle_fk(q), cfg.tilt_offset_m)):
             p_want = carriage + r_tilt @ np.array([0.0, 0.0, -arm])
-            assert got[0].tobytes() == p_want.tobytes() and got[1].tobytes() == R.tobytes()
-            got[1][0, 0] = 7.0  # a caller's copy: the kept parts stay intact
-        J_want = robot._jacobian_at_tilt(float(q[3]))
+            np.testing.assert_allclose(got[0], p_want, rtol=0.0, atol=1e-15)
+            np.testing.assert_allclose(got[1], R, rtol=0.0, atol=1e-15)
+            got[1][0, 0] = 7.0  # a caller's copy: the kernel's buffers stay intact
+        c, s, lever = math.cos(q[3]), math.sin(q[3]), robot.lever_m
+        J_want = np.array([[1, 0, 0, 0, 0], [0, 1, 0, lever * c, 0], [0, 0, 1, lever * s, 0],
+                           [0, 0, 0, 1, 0], [0, 0, 0, 0, s], [0, 0, 0, 0, -c]], dtype=float)
         J = robot.jacobian(q)
-        assert J.tobytes() == J_want.tobytes()
+        np.testing.assert_allclose(J, J_want, rtol=0.0, atol=1e-15)
         J[1, 3] = 7.0  # a caller's copy
-        assert robot.jacobian(q).tobytes() == J_want.tobytes()
+        np.testing.assert_allclose(robot.jacobian(q), J_want, rtol=0.0, atol=1e-15)

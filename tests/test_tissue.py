@@ -119,7 +119,8 @@ def test_origin_in_tissue_and_misses() -> None:
 
 @pytest.mark.parametrize("shape", ["sphere", "plane"])
 def test_signed_ray_distance_is_the_two_step_query(shape: str) -> None:
-    """The one-query clearance equals signed_height + ray_distance / -ray_distance_from_below exactly."""
+    """The one-query clearance (compiled when one bracket does) equals signed_height + ray_distance /
+    -ray_distance_from_below (the sampled path in Python) to the root's tolerance."""
     s = _surface(shape=shape)
     rng = np.random.default_rng(4)
     seen_below = seen_above = 0
@@ -134,5 +135,6 @@ def test_signed_ray_distance_is_the_two_step_query(shape: str) -> None:
         else:
             expected = -s.ray_distance_from_below(o, -d)
             seen_below += 1
-        assert s.signed_ray_distance(o, d) == expected
+        got = s.signed_ray_distance(o, d)
+        assert abs(got - expected) <= 1e-12 and math.copysign(1.0, got) == math.copysign(1.0, expected)
     assert seen_above > 20 and seen_below > 20

@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import EyeConfig
 from pcle_cli.sim.tissue import RetinaSurface
+from pcle_cli.sim.tissue_kernels import signed_ray_base
 
 Vec = NDArray[np.float64]
 
@@ -118,6 +119,8 @@ class EyePhantom:
         self.cfg = cfg
         self.surface = surface
         self.offset_m: Vec = np.zeros(3)
+        #: The eye centre now (base frame), kept with the offset for the clearance kernel.
+        self._center: Vec = EYE_CENTER_M + self.offset_m
         V, F = shell_mesh(cfg)
         with tempfile.TemporaryDirectory(prefix="pcle_eye_") as tmp:
             obj = write_obj(Path(tmp) / "eye_shell.obj", V, F)
@@ -140,6 +143,7 @@ class EyePhantom:
         if np.array_equal(off, self.offset_m):
             return
         self.offset_m = off.copy()
+        self._center = EYE_CENTER_M + self.offset_m
         pb.resetBasePositionAndOrientation(self.body, self.center_m().tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=self.client)
 
     def to_eye(self, point_base: ArrayLike) -> Vec:
@@ -156,9 +160,16 @@ class EyePhantom:
         """Signed distance along the unit ``direction_base`` from ``origin_base`` to the retina.
 
         Positive in free space, negative when the origin lies inside the tissue (minus the
-        distance back along the ray to the surface), ``inf`` when the ray misses.
+        distance back along the ray to the surface), ``inf`` when the ray misses. Compiled
+        (:func:`~pcle_cli.sim.tissue_kernels.signed_ray_base`) for a ray that needs one bracket.
         """
-        return self.surface.signed_ray_distance(self.to_eye(origin_base), direction_base)
+        o = np.asarray(origin_base, dtype=float).reshape(3)
+        d = np.asarray(direction_base, dtype=float).reshape(3)
+        surface = self.surface
+        t = signed_ray_base(surface._modes, surface._params, o, self._center, d)
+        if t == t:  # nan: the sampled path
+            return t
+        return surface.signed_ray_distance(o - self._center, d)
 
     def surface_point_under(self, origin_base: ArrayLike, direction_base: ArrayLike) -> Vec:
         """Base-frame retina point hit by the ray (``nan`` when it misses)."""

@@ -45,15 +45,17 @@ class PatientMotion:
         self._step_t = np.array([s.t_s for s in order], dtype=float)
         self._step_cum_m = np.cumsum([s.dz_um * 1e-6 for s in order]) if order else np.zeros(0)
         self._injected: list[tuple[float, float, float]] = []
+        self._moving = self._sinusoid or (self._steps and self._step_t.size > 0)
 
     def inject_jump(self, t0_s: float, t1_s: float, dz_m: float) -> None:
         """Add an injected jump of the eye by ``dz_m`` along +z (towards the probe) for ``t0_s <= t < t1_s``."""
         self._injected.append((float(t0_s), float(t1_s), float(dz_m)))
+        self._moving = True
 
     @property
     def moving(self) -> bool:
-        """Whether the eye moves at all."""
-        return self._sinusoid or (self._steps and self._step_t.size > 0) or bool(self._injected)
+        """Whether the eye moves at all (asked at every physics tick: kept, not recomputed)."""
+        return self._moving
 
     def offset_m(self, t_s: float) -> NDArray[np.float64]:
         """Eye translation at time ``t_s`` (metres, base frame)."""

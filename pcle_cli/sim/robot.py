@@ -22,17 +22,22 @@ Stepping (``robot.stepping``). PyBullet's joint motor is a velocity constraint: 
 drives the joint velocity to ``rhs = kp (q_t - q) / dt + qd + kd (qd_t - qd)``, clipped to
 ``maxVelocity``, within ``force``; then ``q += dt qd``. With the default gains (1, 1) this is
 deadbeat, ``qd+ = clip((q_t - q) / dt + qd_t, +-v_max)``. ``pybullet`` lets PyBullet's
-``stepSimulation`` do it (the model of record); ``exact`` runs that recurrence on Python floats
-without stepping the SHER's PyBullet client (about 40x cheaper). The two agree to 1e-9 m over a
+``stepSimulation`` do it (the model of record); ``exact`` runs that recurrence in a compiled
+kernel, fused with the command path (:func:`~pcle_cli.sim.robot_kernels.command_path`, one
+call per physics tick), without stepping the SHER's PyBullet client (about 40x cheaper). The two agree to 1e-9 m over a
 whole trial (tests/test_robot.py) as long as the motor force stays below ``max_force_n`` (50 N;
 gravity on the 10 g links and tissue contact forces are far below it). In ``exact`` mode the
 PyBullet body follows the recurrence only when :meth:`SherRobot.sync_body` is called (the GUI
 view does); the URDF, kinematics and Jacobians are PyBullet's in both modes.
+
+State and reads. The command path's state, the exact recurrence's joints and the per-joint
+constants live in float64 arrays fixed at setup (layouts in :mod:`pcle_cli.sim.robot_kernels`).
+The lens pose, handle position, Jacobian and lens twist of one joint state are computed
+together by one kernel on the first read after a step and kept until the next step; every
+read hands out copies.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pybullet as pb
@@ -40,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.errors import ConfigError
 from pcle_cli.profile import RobotConfig
+from pcle_cli.sim import robot_kernels as rk
 from pcle_cli.sim.sher_urdf import JOINT_NAMES, PROBE_LINK, TIP_LINK, write_sher_urdf
 
 Vec = NDArray[np.float64]
@@ -47,14 +53,18 @@ Vec = NDArray[np.float64]
 _FLIP_X = np.diag([1.0, -1.0, -1.0])  # rotation by pi about x: tip frame relative to the probe link
 
 
-def _rx(a: float) -> Vec:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+class _KinViews:
+    """Views of one kinematics buffer (robot_kernels.KIN_*): lens position, rotation, handle
+    position, Jacobian and twist (never handed out: the reads copy them)."""
 
+    __slots__ = ("p", "R", "handle", "J", "twist")
 
-def _rz(a: float) -> Vec:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    def __init__(self, kin: Vec) -> None:
+        self.p = kin[rk.KIN_P:rk.KIN_P + 3]
+        self.R = kin[rk.KIN_R:rk.KIN_R + 9].reshape(3, 3)
+        self.handle = kin[rk.KIN_HANDLE:rk.KIN_HANDLE + 3]
+        self.J = kin[rk.KIN_J:rk.KIN_J + 30].reshape(6, 5)
+        self.twist = kin[rk.KIN_TWIST:rk.KIN_TWIST + 6]
 
 
 class SherRobot:
@@ -82,10 +92,8 @@ class SherRobot:
         if self.stepping not in ("pybullet", "exact"):
             raise ValueError(f"stepping must be 'pybullet' or 'exact', got {self.stepping!r}")
         self.exact = self.stepping == "exact"
-        # The exact recurrence's joint state (Python floats) and the motor command of this tick.
-        self._xq = [0.0] * 5
-        self._xqd = [0.0] * 5
-        self._vel_l = [0.0] * 5
+        #: The per-tick state (robot_kernels.X_*: exact joints, target, reference, motor command).
+        self._x = np.zeros(rk.X_SIZE)
         path = write_sher_urdf(cfg)
         try:
             self.body = pb.loadURDF(
@@ -107,10 +115,6 @@ class SherRobot:
         self.probe_link = names["link:" + PROBE_LINK]
         self._lower = np.asarray(cfg.joint_lower, dtype=float)
         self._upper = np.asarray(cfg.joint_upper, dtype=float)
-        self._lower_l: list[float] = self._lower.tolist()
-        self._rot_memo: tuple[tuple[bytes, float, float], Vec, Vec, Vec] | None = None
-        self._jac_memo: tuple[tuple[bytes, float], Vec] | None = None
-        self._upper_l: list[float] = self._upper.tolist()
         self._vmax = np.asarray(cfg.joint_velocity_limit, dtype=float)
         self.lever_m = cfg.tilt_offset_m + cfg.probe_length_m
         res_m = cfg.resolution_um * 1e-6
@@ -119,22 +123,33 @@ class SherRobot:
         self.backlash = rep / np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m])
         for j in range(pb.getNumJoints(self.body, physicsClientId=client)):
             pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=client)
-        # The command path's state as Python floats (apply_control runs at the physics rate).
-        self._target_l = [0.0] * 5
-        self._ref_l = [0.0] * 5
-        self._out_l = [0.0] * 5
-        self._blocked: tuple[int, float] | None = None
-        self._tip_state: tuple[Vec, Vec] | None = None
-        self._tip: tuple[Vec, Vec] = (np.zeros(3), np.eye(3))
+        #: Per-joint constants (robot_kernels.K_*): rate step, resolution, half backlash, limits, v_max.
+        self._k = np.concatenate([self._vmax * self.dt_s, self._step, 0.5 * self.backlash, self._lower, self._upper,
+                                  self._vmax])
+        self._k.flags.writeable = False
+        #: Geometry of the kinematics kernel (robot_kernels.GEOM_*), fixed at setup.
+        self._geom = np.array([cfg.base_height_m, self.lever_m, cfg.tilt_offset_m])
+        self._kp, self._kd = float(cfg.pid_position_gain), float(cfg.pid_velocity_gain)
+        self._feedforward = bool(cfg.velocity_feedforward)
+        self._vmax_l = self._vmax.tolist()
+        #: The jammed joint (fault injection; -1: none) and where it is held.
+        self._blocked_k, self._blocked_v = -1, 0.0
         # Joint state read once per physics tick (see :meth:`mark_stepped`), and the motor
         # commands last sent per joint (PyBullet keeps a motor's target until it is replaced).
         self._state: tuple[Vec, Vec] | None = None
         self._sent: list[tuple[float, float] | None] = [None] * 5
-        # per joint: (rate-limit step, resolution, half backlash, lower, upper, v_max)
-        self._joint_consts = tuple(zip((self._vmax * self.dt_s).tolist(), self._step.tolist(),
-                                       (0.5 * self.backlash).tolist(), self._lower.tolist(), self._upper.tolist(),
-                                       self._vmax.tolist()))
-        self._vmax_l = self._vmax.tolist()
+        # Kinematics of one joint state (robot_kernels.KIN_*), the state it is of, and views of it;
+        # a scratch buffer for the kinematics at a given q (fk, handle_fk, jacobian(q)).
+        self._kin = np.zeros(rk.KIN_SIZE)
+        self._kin_state: tuple[Vec, Vec] | None = None
+        self._kin_scratch = np.zeros(rk.KIN_SIZE)
+        self._kv = _KinViews(self._kin)
+        self._kv_scratch = _KinViews(self._kin_scratch)
+        x = self._x
+        self._xv_q, self._xv_qd = x[rk.X_Q:rk.X_Q + 5], x[rk.X_QD:rk.X_QD + 5]
+        self._xv_target, self._xv_out = x[rk.X_TARGET:rk.X_TARGET + 5], x[rk.X_OUT:rk.X_OUT + 5]
+        self._zero5 = np.zeros(5)
+        self._zero5.flags.writeable = False
         self.reset(np.clip(np.zeros(5), self._lower, self._upper))
 
     # ------------------------------------------------------------------ limits
@@ -158,15 +173,14 @@ class SherRobot:
         q = np.clip(np.asarray(q, dtype=float).reshape(5), self._lower, self._upper)
         for j, v in zip(self.joint_indices, q):
             pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
-        self._xq = q.tolist()
-        self._xqd = [0.0] * 5
-        self._vel_l = [0.0] * 5
+        x = self._x
+        for at in (rk.X_Q, rk.X_TARGET, rk.X_REF, rk.X_OUT):
+            x[at:at + 5] = q
+        x[rk.X_QD:rk.X_QD + 5] = 0.0
+        x[rk.X_VEL:rk.X_VEL + 5] = 0.0
         self._state = None
         self._sent = [None] * 5
-        self._target_l = q.tolist()
-        self._ref_l = q.tolist()
-        self._out_l = q.tolist()
-        self._send_lists(self._out_l, [0.0] * 5)
+        self._send_lists(q.tolist(), [0.0] * 5)
 
     def mark_stepped(self) -> None:
         """Forget the joint state read since the last physics step (call after each ``stepSimulation``)."""
@@ -179,7 +193,7 @@ class SherRobot:
         """
         if self._state is None:
             if self.exact:
-                self._state = (np.array(self._xq), np.array(self._xqd))
+                self._state = (self._xv_q.copy(), self._xv_qd.copy())
             else:
                 states = pb.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
                 self._state = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
@@ -189,23 +203,24 @@ class SherRobot:
         """Advance the joints one physics tick by the motor recurrence (``exact`` stepping).
 
         PyBullet's motor constraint, in its order of operations: ``rhs = kp ((q_t - q) / dt) + qd
-        + kd (qd_t - qd)`` clipped to ``+-v_max``, then ``q += dt rhs``.
+        + kd (qd_t - qd)`` clipped to ``+-v_max``, then ``q += dt rhs``
+        (:func:`~pcle_cli.sim.robot_kernels.motor_step`).
         """
-        c = self.cfg
-        kp, kd, dt = c.pid_position_gain, c.pid_velocity_gain, self.dt_s
-        q_l, qd_l = self._xq, self._xqd
-        for k, (o, vt, vm) in enumerate(zip(self._out_l, self._vel_l, self._vmax_l)):
-            q, v = q_l[k], qd_l[k]
-            rhs = kp * ((o - q) / dt) + v + kd * (vt - v)
-            rhs = vm if rhs > vm else (-vm if rhs < -vm else rhs)
-            qd_l[k] = rhs
-            q_l[k] = q + dt * rhs
+        rk.motor_step(self._x, self._k, self.dt_s, self._kp, self._kd)
+
+    def advance_exact(self) -> None:
+        """One physics tick of ``exact`` stepping: :meth:`apply_control` then :meth:`step_exact` in
+        one kernel call, and the joint state of the new tick (no :meth:`mark_stepped` needed)."""
+        rk.command_path(self._x, self._k, self.dt_s, self._feedforward, self._blocked_k, self._blocked_v,
+                        self._kp, self._kd, True)
+        self._state = None
 
     def sync_body(self) -> None:
         """Put the PyBullet body at the exact recurrence's joint state (``exact`` stepping; for views)."""
         if self.exact:
-            for j, q, v in zip(self.joint_indices, self._xq, self._xqd):
-                pb.resetJointState(self.body, j, q, v, physicsClientId=self.client)
+            x = self._x.tolist()
+            for k, j in enumerate(self.joint_indices):
+                pb.resetJointState(self.body, j, x[rk.X_Q + k], x[rk.X_QD + k], physicsClientId=self.client)
 
     def q(self) -> Vec:
         """Joint positions (m, m, m, rad, rad)."""
@@ -217,71 +232,47 @@ class SherRobot:
 
     def q_target(self) -> Vec:
         """The last target given to :meth:`set_joint_targets` (after clipping)."""
-        return np.array(self._target_l)
+        return self._xv_target.copy()
 
     def q_motor(self) -> Vec:
         """The position the motors are driven to this tick (after rate limit, quantisation, backlash)."""
-        return np.array(self._out_l)
+        return self._xv_out.copy()
 
     # ------------------------------------------------------------------ commands
 
     def set_joint_targets(self, q_des: ArrayLike) -> None:
         """Set the joint position target; it is clipped to the limits and reached at most at v_max."""
-        if type(q_des) is np.ndarray and q_des.dtype == np.float64 and q_des.shape == (5,):
-            # the loop's case, on Python floats: np.clip of finite values is max then min with
-            # ties (signed zeros) going to the bound, as below
-            ql = q_des.tolist()
-            if not all(map(math.isfinite, ql)):
-                raise ValueError("q_des must be finite")
-            out = []
-            for v, lo, hi in zip(ql, self._lower_l, self._upper_l):
-                v = v if v > lo else lo
-                out.append(v if v < hi else hi)
-            self._target_l = out
-            return
-        q_des = np.asarray(q_des, dtype=float).reshape(5)
-        if not np.all(np.isfinite(q_des)):
+        if not (type(q_des) is np.ndarray and q_des.dtype == np.float64 and q_des.shape == (5,)
+                and q_des.flags.c_contiguous):
+            q_des = np.ascontiguousarray(np.asarray(q_des, dtype=float).reshape(5))
+        if not rk.set_target(self._x, self._k, q_des):
             raise ValueError("q_des must be finite")
-        self._target_l = np.clip(q_des, self._lower, self._upper).tolist()
 
     def apply_control(self) -> None:
         """Advance the command path by one physics tick and command the motors (call before stepping).
 
-        Per joint on Python floats (five joints: numpy's per-call cost would dominate), with
-        numpy's semantics: ``clip`` is ``min(max(x, lo), hi)`` and the quantiser rounds half
-        to even keeping the sign of zero, as ``np.round`` does.
+        :func:`~pcle_cli.sim.robot_kernels.command_path` on the state array, with numpy's
+        semantics: ``clip`` is ``min(max(x, lo), hi)`` and the quantiser rounds half to even
+        keeping the sign of zero, as ``np.round`` does. ``exact`` stepping then calls
+        :meth:`step_exact` (or both at once: :meth:`advance_exact`).
         """
-        target, ref_l, out_l = self._target_l, self._ref_l, self._out_l
-        vel_l = [0.0] * 5
-        blocked = self._blocked
-        dt = self.dt_s
-        feedforward = self.cfg.velocity_feedforward
-        for k, (ms, step, half, lo, hi, vm) in enumerate(self._joint_consts):
-            r = ref_l[k] + min(max(target[k] - ref_l[k], -ms), ms)
-            n = round(r / step)
-            inp = (float(n) if n else math.copysign(0.0, r / step)) * step
-            o = min(max(out_l[k], inp - half), inp + half)
-            o = min(max(o, lo), hi)
-            if blocked is not None and blocked[0] == k:  # injected fault: the joint is jammed where it stopped
-                o = blocked[1]
-            if feedforward:  # robot.velocity_feedforward: the step rate as the velocity target
-                vel_l[k] = min(max((o - out_l[k]) / dt, -vm), vm)
-            ref_l[k], out_l[k] = r, o
-        self._vel_l = vel_l
+        x = self._x
+        rk.command_path(x, self._k, self.dt_s, self._feedforward, self._blocked_k, self._blocked_v,
+                        self._kp, self._kd, False)
         if not self.exact:
-            self._send_lists(out_l, vel_l)
+            self._send_lists(x[rk.X_OUT:rk.X_OUT + 5].tolist(), x[rk.X_VEL:rk.X_VEL + 5].tolist())
 
     @property
     def blocked(self) -> int | None:
         """Index of the jammed joint (fault injection), or ``None``."""
-        return None if self._blocked is None else self._blocked[0]
+        return None if self._blocked_k < 0 else self._blocked_k
 
     def block_joint(self, index: int | None) -> None:
         """Jam joint ``index`` at its present position (fault injection); ``None`` frees it."""
         if index is None:
-            self._blocked = None
-        elif self._blocked is None or self._blocked[0] != index:
-            self._blocked = (int(index), float(self.q()[int(index)]))
+            self._blocked_k, self._blocked_v = -1, 0.0
+        elif self._blocked_k != index:
+            self._blocked_k, self._blocked_v = int(index), float(self.q()[int(index)])
 
     def _send_lists(self, q_l: list[float], qd_l: list[float]) -> None:
         """Command the motors; a joint whose target and velocity are unchanged keeps its command."""
@@ -299,65 +290,36 @@ class SherRobot:
 
     # ------------------------------------------------------------------ kinematics
 
+    def _kinematics_at(self, q: ArrayLike) -> _KinViews:
+        """:func:`~pcle_cli.sim.robot_kernels.kinematics` at ``q`` (zero velocity) in the scratch buffer."""
+        q = np.ascontiguousarray(np.asarray(q, dtype=float).reshape(5))
+        rk.kinematics(q, self._zero5, self._geom, self._kin_scratch)
+        return self._kv_scratch
+
+    def _kinematics_now(self) -> _KinViews:
+        """The kinematics of this tick's joint state (computed on the first read after a step)."""
+        state = self.joint_state()
+        if state is not self._kin_state:  # the loop asks several times per tick at one joint state
+            rk.kinematics(state[0], state[1], self._geom, self._kin)
+            self._kin_state = state
+        return self._kv
+
     def fk(self, q: ArrayLike) -> tuple[Vec, Vec]:
         """Analytic forward kinematics of the lens: ``(p (3,), R (3, 3))`` in the base frame.
 
         ``R[:, 2]`` is the optical axis (from handle to tip).
         """
-        q = np.asarray(q, dtype=float).reshape(5)
-        _, arm, _, R = self._rotation_parts(q)
-        carriage = np.array([q[0], q[1], self.cfg.base_height_m + q[2]])
-        return carriage + arm, R.copy()
+        kv = self._kinematics_at(q)
+        return kv.p.copy(), kv.R.copy()
 
     def handle_fk(self, q: ArrayLike) -> tuple[Vec, Vec]:
         """Pose of the handle (force-sensor) frame: at the roll joint, oriented like the tip frame."""
-        q = np.asarray(q, dtype=float).reshape(5)
-        _, _, arm, R = self._rotation_parts(q)
-        carriage = np.array([q[0], q[1], self.cfg.base_height_m + q[2]])
-        return carriage + arm, R.copy()
-
-    def _rotation_parts(self, q: Vec) -> tuple[tuple[bytes, float, float], Vec, Vec, Vec]:
-        """``(key, R_x(tilt) (0, 0, -lever), R_x(tilt) (0, 0, -tilt_offset), R_x(tilt) R_z(-roll) flip)``.
-
-        The parts of :meth:`fk` and :meth:`handle_fk` that depend on the tilt and roll joints
-        alone, kept while those two values (their exact bits) and the lengths repeat, as they
-        do tick after tick with the orientation locked; the same products as written out.
-        """
-        key = (q[3:].tobytes(), self.lever_m, self.cfg.tilt_offset_m)
-        memo = self._rot_memo
-        if memo is None or memo[0] != key:
-            r_tilt = _rx(q[3])
-            memo = (key, r_tilt @ np.array([0.0, 0.0, -self.lever_m]),
-                    r_tilt @ np.array([0.0, 0.0, -self.cfg.tilt_offset_m]), r_tilt @ _rz(-q[4]) @ _FLIP_X)
-            for a in memo[1:]:
-                a.flags.writeable = False
-            self._rot_memo = memo
-        return memo
+        kv = self._kinematics_at(q)
+        return kv.handle.copy(), kv.R.copy()
 
     def jacobian(self, q: ArrayLike | None = None) -> Vec:
         """Geometric Jacobian of the lens, shape (6, 5): rows linear then angular velocity (base frame)."""
-        q = self.joint_state()[0] if q is None else np.asarray(q, dtype=float).reshape(5)
-        key = (q[3:4].tobytes(), self.lever_m)
-        if self._jac_memo is not None and self._jac_memo[0] == key:  # it depends on the tilt alone
-            return self._jac_memo[1].copy()
-        J = self._jacobian_at_tilt(q[3])
-        J.flags.writeable = False
-        self._jac_memo = (key, J)
-        return J.copy()
-
-    def _jacobian_at_tilt(self, tilt: float) -> Vec:
-        c, s = math.cos(tilt), math.sin(tilt)
-        lever = self.lever_m
-        # arm carriage -> tip = R_x(tilt) (0, 0, -lever) = (0, lever s, -lever c);
-        # tilt column = x × arm; roll axis = R_x(tilt) (0, 0, -1) = (0, s, -c)
-        return np.array([
-            [1.0, 0.0, 0.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0, lever * c, 0.0],
-            [0.0, 0.0, 1.0, lever * s, 0.0],
-            [0.0, 0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 0.0, s],
-            [0.0, 0.0, 0.0, 0.0, -c],
-        ])
+        return (self._kinematics_now() if q is None else self._kinematics_at(q)).J.copy()
 
     def pybullet_jacobian(self, q: ArrayLike | None = None) -> Vec:
         """The same Jacobian from PyBullet's ``calculateJacobian`` (for cross-checks)."""
@@ -382,10 +344,8 @@ class SherRobot:
         difference of motion smoothness would amplify by 1/dt^3); it agrees with the link
         state to < 1 nm (tests/test_robot.py).
         """
-        state = self.joint_state()
-        if state is not self._tip_state:  # the loop asks several times per tick at one joint state
-            self._tip_state, self._tip = state, self.fk(state[0])
-        return self._tip[0].copy(), self._tip[1].copy()
+        kv = self._kinematics_now()
+        return kv.p.copy(), kv.R.copy()
 
     def handle_pose(self) -> tuple[Vec, Vec]:
         """The handle (force-sensor) frame pose at the measured joints; orientation as the tip frame.
@@ -393,7 +353,8 @@ class SherRobot:
         Analytic (:meth:`handle_fk`, double precision) in both stepping modes; it agrees with
         PyBullet's link state of the probe link (:meth:`pybullet_handle_pose`) to < 1 nm.
         """
-        return self.handle_fk(self.joint_state()[0])
+        kv = self._kinematics_now()
+        return kv.handle.copy(), kv.R.copy()
 
     def pybullet_handle_pose(self) -> tuple[Vec, Vec]:
         """The handle frame pose from PyBullet's link state (single precision; for cross-checks)."""
@@ -402,8 +363,7 @@ class SherRobot:
 
     def tip_velocity(self) -> tuple[Vec, Vec]:
         """Linear and angular velocity of the lens in the base frame: ``J(q) qd`` at the measured joints."""
-        q, qd = self.joint_state()
-        twist = self.jacobian(q).dot(qd)
+        twist = self._kinematics_now().twist.copy()
         return twist[:3], twist[3:]
 
     def pybullet_tip_velocity(self) -> tuple[Vec, Vec]:

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import EyeConfig, TissueConfig
+from pcle_cli.sim import tissue_kernels as tk
 
 #: Absolute tolerance of the ray-surface root, metres (the contract asks for < 0.1 um).
 RAY_XTOL_M = 1e-12
@@ -79,9 +80,21 @@ class RetinaSurface:
         #: The last one-point height and slope ``(x, y, (h, hx, hy))``: a vertical ray's samples
         #: and Newton steps all fall on its origin's (x, y), so most evaluations repeat the last.
         self._slope_memo: tuple[float, float, tuple[float, float, float]] = (math.nan, math.nan, (0.0, 0.0, 0.0))
-        # Work buffers of the one-point evaluations (see _arg_into).
-        self._buf_arg = np.empty_like(self._kx)
-        self._buf_tmp = np.empty_like(self._kx)
+        # The kernels' view of the surface (pcle_cli.sim.tissue_kernels): the modes as one array
+        # (kx, ky, phi, coef) and the scalars, fixed at setup.
+        self._modes = np.ascontiguousarray(np.stack([self._kx, self._ky, self._phi, self._coef]))
+        self._modes.flags.writeable = False
+        step = _LATERAL_STEP_FRACTION * self.correlation_length_m
+        if shape == "sphere":
+            step = min(step, 0.02 * self.radius_m)
+        params = np.zeros(tk.P_SIZE)
+        params[tk.P_RADIUS] = self.radius_m
+        params[tk.P_MARGIN] = self.relief_bound_m + 1e-6
+        params[tk.P_STEP] = step
+        params[tk.P_SPHERE] = 1.0 if shape == "sphere" else 0.0
+        params[tk.P_XTOL] = RAY_XTOL_M
+        params.flags.writeable = False
+        self._params = params
 
     @classmethod
     def from_config(cls, eye: EyeConfig, tissue: TissueConfig, rng: np.random.Generator) -> RetinaSurface:
@@ -149,52 +162,19 @@ class RetinaSurface:
 
     # ------------------------------------------------------------------ rays
 
-    def _arg_into(self, x: float, y: float) -> NDArray[np.float64]:
-        """``kx x + ky y + phi`` (the modes' phases at one point) in a buffer of this surface.
-
-        The same ufuncs in the same order as the expression, written into buffers allocated
-        once (the value is overwritten by the next call: use it at once).
-        """
-        buf, tmp = self._buf_arg, self._buf_tmp
-        np.multiply(self._kx, x, out=buf)
-        np.multiply(self._ky, y, out=tmp)
-        np.add(buf, tmp, out=buf)
-        np.add(buf, self._phi, out=buf)
-        return buf
-
     def _height_scalar(self, x: float, y: float) -> float:
-        """Fast path of :meth:`height` for one point (the root finder's inner loop)."""
+        """Fast path of :meth:`height` for one point (the root finder's inner loop; compiled)."""
         mx, my, hs = self._slope_memo
         if x == mx and y == my and x != 0.0 and y != 0.0:  # the same bits (no signed zeros, no NaN)
-            return hs[0]  # the same value: _height_slope_scalar's height is computed as here
-        if self.shape == "plane":
-            base = -self.radius_m
-        else:
-            s2 = self.radius_m * self.radius_m - x * x - y * y
-            base = -math.sqrt(s2) if s2 > 0.0 else 0.0
-        arg = self._arg_into(x, y)
-        return base + float(np.cos(arg, out=arg) @ self._coef)
+            return hs[0]  # the same value: the kernels compute the height alike
+        return tk.height(self._modes, self._params, x, y)
 
     def _height_slope_scalar(self, x: float, y: float) -> tuple[float, float, float]:
-        """Height and its gradient at one point (for the safeguarded Newton root finder)."""
+        """Height and its gradient at one point (for the safeguarded Newton root finder; compiled)."""
         mx, my, hs = self._slope_memo
         if x == mx and y == my and x != 0.0 and y != 0.0:  # the same bits (no signed zeros, no NaN)
             return hs
-        if self.shape == "plane":
-            base, bx, by = -self.radius_m, 0.0, 0.0
-        else:
-            s2 = self.radius_m * self.radius_m - x * x - y * y
-            if s2 > 0.0:
-                sq = math.sqrt(s2)
-                base, bx, by = -sq, x / sq, y / sq
-            else:
-                base, bx, by = 0.0, 0.0, 0.0
-        arg = self._arg_into(x, y)
-        sn = self._buf_tmp
-        np.sin(arg, out=sn)
-        np.multiply(sn, self._coef, out=sn)
-        h = float(np.cos(arg, out=arg) @ self._coef)
-        hs = (base + h, bx - float(sn @ self._kx), by - float(sn @ self._ky))
+        hs = tk.height_slope(self._modes, self._params, x, y)
         self._slope_memo = (x, y, hs)
         return hs
 
@@ -312,9 +292,21 @@ class RetinaSurface:
         Positive from an origin above the tissue (:meth:`ray_distance`); from an origin on or
         below it, minus the distance back along the ray to where it leaves the tissue
         (:meth:`ray_distance_from_below` along ``-direction``); ``inf`` on a miss. The height
-        and slope at the origin are computed once and shared by the steps.
+        and slope at the origin are computed once and shared by the steps. A ray that needs
+        one bracket (the optical axis near the vertical) is one compiled call
+        (:func:`~pcle_cli.sim.tissue_kernels.signed_ray`: the bracket and the safeguarded
+        Newton root); a slanted ray takes the sampled brackets.
         """
         o = np.asarray(origin_eye, dtype=float).reshape(3)
+        ox, oy, oz = o.tolist()
+        d3 = np.asarray(direction_eye, dtype=float).reshape(3).tolist()
+        t = tk.signed_ray(self._modes, self._params, ox, oy, oz, d3[0], d3[1], d3[2])
+        if t == t:  # one bracket, compiled (nan: the sampled path below)
+            return t
+        return self._signed_ray_sampled(o, direction_eye)
+
+    def _signed_ray_sampled(self, o: NDArray[np.float64], direction_eye: ArrayLike) -> float:
+        """:meth:`signed_ray_distance` in Python: the one-bracket path, else the sampled brackets."""
         ox, oy, oz = o.tolist()
         slope0 = self._height_slope_scalar(ox, oy)
         g0 = oz - slope0[0]

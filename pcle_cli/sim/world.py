@@ -41,7 +41,9 @@ from pcle_cli.sim.contact import ContactSample, TissueContact
 from pcle_cli.sim.eye import EYE_CENTER_M, EyePhantom
 from pcle_cli.sim.patient import PatientMotion
 from pcle_cli.sim.robot import SherRobot
+from pcle_cli.sim.robot_kernels import KIN_P, KIN_R
 from pcle_cli.sim.tissue import RetinaSurface
+from pcle_cli.sim.tissue_kernels import signed_ray_kin
 
 Vec = NDArray[np.float64]
 
@@ -137,6 +139,7 @@ class World:
         self.eye.set_offset(self.patient.offset_m(0.0))
         self.imager: Any = None
         self.mtm: Any = None
+        #: Pre-step hooks added by other parts (the contact model's pre-step is not one: step runs it).
         self._pre_step: list[Callable[[World], None]] = []
         self._clearance_state: tuple[Vec, Vec] | None = None
         self._clearance = math.inf
@@ -154,7 +157,6 @@ class World:
             from pcle_cli.sim.tip_force import TipForceSensor
 
             self.tip_force_sensor = TipForceSensor(profile.tip_force, self.rng("tip_force"))
-        self._pre_step.append(World._contact_pre_step)
         if with_mtm:
             from pcle_cli.sim.mtm import VirtualMTM  # the MTM is another module's job
 
@@ -218,22 +220,36 @@ class World:
     # ------------------------------------------------------------------ stepping
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics ticks."""
+        """Advance ``n`` physics ticks.
+
+        Each tick: the contact model's pre-step (:meth:`_contact_pre_step`), the pre-step hooks
+        (:meth:`add_pre_step_hook`, when there are any), the SHER's command path, the patient
+        motion for the new tick, then the stepping: with ``exact`` stepping the command path and
+        the motor recurrence are one kernel call (:meth:`SherRobot.advance_exact`), and only the
+        MTM's client is stepped in PyBullet.
+        """
+        robot, contact, hooks, patient = self.robot, self.contact, self._pre_step, self.patient
+        exact, mtm_client, every = self._exact, self.mtm_client, self._contact_every
+        advance = robot.advance_exact if exact else robot.apply_control
         for _ in range(n):
-            for fn in self._pre_step:
-                fn(self)
-            self.robot.apply_control()
-            if self.patient.moving:  # a still eye stays where it is (its offset is zero)
-                self.eye.set_offset(self.patient.offset_m((self.tick + 1) / self.physics_hz))
-            if self._exact:
-                self.robot.step_exact()
-            else:
+            tick = self.tick
+            if tick % every == 0:
+                self.contact_now()
+            if contact.current.force_n > 0.0:
+                self._push_tissue_force()
+            if hooks:
+                for fn in hooks:
+                    fn(self)
+            advance()
+            if patient.moving:  # a still eye stays where it is (its offset is zero)
+                self.eye.set_offset(patient.offset_m((tick + 1) / self.physics_hz))
+            if not exact:
                 pb.stepSimulation(physicsClientId=self.client)
-            if self.mtm_client is not None:
-                pb.stepSimulation(physicsClientId=self.mtm_client)
+                robot.mark_stepped()
+            if mtm_client is not None:
+                pb.stepSimulation(physicsClientId=mtm_client)
                 self.mtm.mark_stepped()
-            self.robot.mark_stepped()
-            self.tick += 1
+            self.tick = tick + 1
 
     # ------------------------------------------------------------------ placement
 
@@ -280,10 +296,16 @@ class World:
         Cached on the robot's joint-state object (the loop asks for it several times per tick),
         which is new after every physics step and every reset; the eye moves only in a step.
         """
-        state = self.robot.joint_state()
+        robot = self.robot
+        state = robot.joint_state()
         if state is not self._clearance_state:
-            p, R = self.robot.tip_pose()
-            self._clearance_state, self._clearance = state, self.eye.clearance_m(p, R[:, 2])
+            robot._kinematics_now()  # the lens pose of this joint state, in the robot's buffer
+            surface, eye = self.surface, self.eye
+            c = signed_ray_kin(surface._modes, surface._params, robot._kin, KIN_P, KIN_R, eye._center)
+            if c != c:  # a slanted ray (nan): the sampled path
+                p, R = robot.tip_pose()
+                c = eye.clearance_m(p, R[:, 2])
+            self._clearance_state, self._clearance = state, c
         return self._clearance
 
     def contact_now(self) -> ContactSample:
@@ -301,14 +323,18 @@ class World:
         return self.contact.current
 
     def _contact_pre_step(self) -> None:
-        """Pre-step hook: sample contact each control period; push the tissue's force on the tip."""
+        """The contact model's pre-step (:meth:`step` runs it inline, first in each tick): sample
+        contact each control period; push the tissue's force on the tip."""
         if self.tick % self._contact_every == 0:
             self.contact_now()
-        sample = self.contact.current
-        if sample.force_n > 0.0:
-            p, _ = self.robot.tip_pose()
-            pb.applyExternalForce(self.robot.body, self.robot.tip_link, sample.force_vector_n().tolist(), p.tolist(),
-                                  pb.WORLD_FRAME, physicsClientId=self.client)
+        if self.contact.current.force_n > 0.0:
+            self._push_tissue_force()
+
+    def _push_tissue_force(self) -> None:
+        """Apply the contact model's force on the lens in PyBullet for the next physics step."""
+        p, _ = self.robot.tip_pose()
+        pb.applyExternalForce(self.robot.body, self.robot.tip_link, self.contact.current.force_vector_n().tolist(),
+                              p.tolist(), pb.WORLD_FRAME, physicsClientId=self.client)
 
     def tip_force_reading(self) -> Vec | None:
         """The tip force sensor's reading now, tip frame [N]; ``None`` when no sensor is fitted."""

@@ -1,0 +1,194 @@
+"""Compiled kernels of the SHER (:mod:`pcle_cli.sim.robot`): command path, motor recurrence, kinematics.
+
+The robot keeps its per-tick state in one float64 array fixed at setup (``x``, see
+:data:`X_Q` ...), its per-joint constants in another (``k``, see :data:`K_RATE` ...), and the
+kinematics of one joint state in a third (``kin``, see :data:`KIN_P` ...); the kernels read
+and write those arrays in place, so one physics tick of ``exact`` stepping is one call.
+
+The arithmetic is the Python code it replaces, operation for operation (IEEE order, no fused
+multiply-adds, see :mod:`pcle_cli.jit`): Python's ``max(a, b)`` is ``b if b > a else a`` and
+``min(a, b)`` is ``b if b < a else a`` (signed zeros and ties as in Python), the quantiser is
+``rint`` (round half to even, keeping the sign of zero, as ``np.round``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pcle_cli.jit import kernel
+
+# ---------------------------------------------------------------- layouts
+#: Offsets in the state array ``x`` (30 floats, five joints each): the joint positions and
+#: velocities of the exact recurrence, the clipped target, the rate-limited reference, the
+#: motor target after quantiser and backlash, and the motor's velocity target.
+X_Q, X_QD, X_TARGET, X_REF, X_OUT, X_VEL = 0, 5, 10, 15, 20, 25
+X_SIZE = 30
+#: Offsets in the constants array ``k`` (30 floats): the rate limit per tick (``v_max dt``),
+#: the resolution, half the backlash, the lower and upper limits and ``v_max``.
+K_RATE, K_STEP, K_HALF, K_LOWER, K_UPPER, K_VMAX = 0, 5, 10, 15, 20, 25
+K_SIZE = 30
+#: Offsets in the kinematics array ``kin`` (51 floats) of one joint state: lens position (3),
+#: lens rotation (3 x 3, row-major; column 2 is the optical axis), handle position (3), the
+#: geometric Jacobian (6 x 5, row-major: linear rows then angular) and the lens twist
+#: ``J qd`` (linear then angular velocity).
+KIN_P, KIN_R, KIN_HANDLE, KIN_J, KIN_TWIST = 0, 3, 12, 15, 45
+KIN_SIZE = 51
+#: The geometry array ``geom``: base height, tilt lever (tilt offset + probe length), tilt offset.
+GEOM_BASE, GEOM_LEVER, GEOM_TILT_OFFSET = 0, 1, 2
+
+
+@kernel
+def command_path(x: np.ndarray, k: np.ndarray, dt: float, feedforward: bool, blocked_k: int, blocked_v: float,
+                 kp: float, kd: float, exact: bool) -> None:  # pragma: no cover - compiled
+    """One physics tick of the command path (rate limit, quantiser, backlash, limits) in ``x``.
+
+    ``blocked_k`` is the jammed joint (``-1``: none), held at ``blocked_v``. With ``exact``,
+    the motor recurrence follows for the same tick (:func:`motor_step`'s arithmetic).
+    """
+    for j in range(5):
+        ms = k[K_RATE + j]
+        ref = x[X_REF + j]
+        out = x[X_OUT + j]
+        # r = ref + min(max(target - ref, -ms), ms)
+        d = x[X_TARGET + j] - ref
+        if -ms > d:
+            d = -ms
+        if ms < d:
+            d = ms
+        r = ref + d
+        step = k[K_STEP + j]
+        inp = np.rint(r / step) * step
+        half = k[K_HALF + j]
+        # o = min(max(out, inp - half), inp + half), then min(max(o, lo), hi)
+        o = out
+        a = inp - half
+        if a > o:
+            o = a
+        a = inp + half
+        if a < o:
+            o = a
+        a = k[K_LOWER + j]
+        if a > o:
+            o = a
+        a = k[K_UPPER + j]
+        if a < o:
+            o = a
+        if blocked_k == j:  # injected fault: the joint is jammed where it stopped
+            o = blocked_v
+        vm = k[K_VMAX + j]
+        vt = 0.0
+        if feedforward:  # the step rate as the velocity target, min(max(., -vm), vm)
+            vt = (o - out) / dt
+            if -vm > vt:
+                vt = -vm
+            if vm < vt:
+                vt = vm
+        x[X_REF + j] = r
+        x[X_OUT + j] = o
+        x[X_VEL + j] = vt
+        if exact:
+            q = x[X_Q + j]
+            v = x[X_QD + j]
+            rhs = kp * ((o - q) / dt) + v + kd * (vt - v)
+            if rhs > vm:
+                rhs = vm
+            elif rhs < -vm:
+                rhs = -vm
+            x[X_QD + j] = rhs
+            x[X_Q + j] = q + dt * rhs
+
+
+@kernel
+def motor_step(x: np.ndarray, k: np.ndarray, dt: float, kp: float, kd: float) -> None:  # pragma: no cover - compiled
+    """PyBullet's motor constraint as a recurrence, one tick: ``rhs = kp ((q_t - q) / dt) + qd +
+    kd (qd_t - qd)`` clipped to ``+-v_max``, then ``q += dt rhs``."""
+    for j in range(5):
+        q = x[X_Q + j]
+        v = x[X_QD + j]
+        vm = k[K_VMAX + j]
+        rhs = kp * ((x[X_OUT + j] - q) / dt) + v + kd * (x[X_VEL + j] - v)
+        if rhs > vm:
+            rhs = vm
+        elif rhs < -vm:
+            rhs = -vm
+        x[X_QD + j] = rhs
+        x[X_Q + j] = q + dt * rhs
+
+
+@kernel
+def set_target(x: np.ndarray, k: np.ndarray, q_des: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """Clip ``q_des`` (5,) to the limits into the target of ``x``; ``False`` (nothing written) when
+    a value is not finite. The clip is max then min with ties going to the bound, as ``np.clip``."""
+    for j in range(5):
+        if not math.isfinite(q_des[j]):
+            return False
+    for j in range(5):
+        v = q_des[j]
+        lo = k[K_LOWER + j]
+        hi = k[K_UPPER + j]
+        v = v if v > lo else lo
+        x[X_TARGET + j] = v if v < hi else hi
+    return True
+
+
+@kernel
+def _mm3(a: tuple, b: tuple) -> tuple:  # pragma: no cover - compiled
+    """The 3 x 3 product ``a @ b`` of row-major 9-tuples, each entry the sum of its three products in order."""
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+@kernel
+def kinematics(q: np.ndarray, qd: np.ndarray, geom: np.ndarray, kin: np.ndarray) -> None:  # pragma: no cover
+    """Lens pose, handle position, Jacobian and lens twist of the joint state ``(q, qd)`` into ``kin``.
+
+    Carriage ``(q0, q1, base + q2)``; the tilt turns about base x, the roll about the shaft:
+    ``R = R_x(tilt) R_z(-roll) diag(1, -1, -1)``, lens = carriage + ``R_x(tilt) (0, 0, -lever)``,
+    handle = carriage + ``R_x(tilt) (0, 0, -tilt_offset)``: the products of the matrices written
+    out, every term in order (zero terms included, so signed zeros come out as from numpy's
+    products). The Jacobian depends on the tilt alone; the twist is ``J qd`` row by row.
+    """
+    c = math.cos(q[3])
+    s = math.sin(q[3])
+    cr = math.cos(-q[4])
+    sr = math.sin(-q[4])
+    base = geom[GEOM_BASE]
+    lever = geom[GEOM_LEVER]
+    off = geom[GEOM_TILT_OFFSET]
+    rx = (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+    rz = (cr, -sr, 0.0, sr, cr, 0.0, 0.0, 0.0, 1.0)
+    flip = (1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0)
+    R = _mm3(_mm3(rx, rz), flip)
+    for i in range(9):
+        kin[KIN_R + i] = R[i]
+    x0 = q[0]
+    y0 = q[1]
+    z0 = base + q[2]
+    for a, at in ((-lever, KIN_P), (-off, KIN_HANDLE)):
+        # carriage + R_x(tilt) @ (0, 0, a)
+        kin[at + 0] = x0 + (rx[0] * 0.0 + rx[1] * 0.0 + rx[2] * a)
+        kin[at + 1] = y0 + (rx[3] * 0.0 + rx[4] * 0.0 + rx[5] * a)
+        kin[at + 2] = z0 + (rx[6] * 0.0 + rx[7] * 0.0 + rx[8] * a)
+    # J: the carriage moves the lens one to one; tilt column = x × arm = (0, lever c, lever s);
+    # roll axis R_x(tilt) (0, 0, -1) = (0, s, -c)
+    for i in range(30):
+        kin[KIN_J + i] = 0.0
+    kin[KIN_J + 0] = 1.0
+    kin[KIN_J + 6] = 1.0
+    kin[KIN_J + 8] = lever * c
+    kin[KIN_J + 12] = 1.0
+    kin[KIN_J + 13] = lever * s
+    kin[KIN_J + 18] = 1.0
+    kin[KIN_J + 24] = s
+    kin[KIN_J + 29] = -c
+    for i in range(6):
+        acc = kin[KIN_J + 5 * i] * qd[0]
+        for j in range(1, 5):
+            acc += kin[KIN_J + 5 * i + j] * qd[j]
+        kin[KIN_TWIST + i] = acc

@@ -281,3 +281,38 @@ def test_world_clearance_from_the_kinematics_buffer() -> None:
                 assert c == want
             else:
                 assert abs(c - want) <= 1e-12, (i, c, want)
+
+
+# ---------------------------------------------------------------- patient motion
+def _ref_offset_m(pm, t_s: float) -> np.ndarray:
+    """The previous PatientMotion.offset_m (numpy, verbatim)."""
+    off = np.zeros(3)
+    if pm._sinusoid:
+        a_m = pm.cfg.amplitude_um * 1e-6
+        off += a_m * math.sin(2.0 * math.pi * pm.cfg.frequency_hz * t_s + pm.phase_rad) * pm.direction
+    if pm._steps and pm._step_t.size:
+        k = int(np.searchsorted(pm._step_t, t_s, side="right"))
+        if k:
+            off[2] += pm._step_cum_m[k - 1]
+    for t0, t1, dz in pm._injected:
+        if t0 <= t_s < t1:
+            off[2] += dz
+    return off
+
+
+@pytest.mark.parametrize("kind", ["none", "sinusoid", "steps", "both"])
+def test_patient_offset_floats_equal_the_numpy_formula(kind: str) -> None:
+    from pcle_cli.profile import PatientConfig
+    from pcle_cli.profile.sim import PatientStep
+    from pcle_cli.sim.patient import PatientMotion
+
+    cfg = PatientConfig(kind=kind, amplitude_um=40.0, frequency_hz=0.3, lateral_fraction=0.2,
+                        steps=(PatientStep(t_s=0.5, dz_um=20.0), PatientStep(t_s=0.2, dz_um=-7.0)))
+    pm = PatientMotion(cfg, np.random.default_rng(1))
+    if kind == "none":
+        pm.inject_jump(0.3, 0.6, 1e-5)
+        assert pm.moving
+    ts = [i / 600.0 for i in range(700)] + [0.2, 0.5, 0.3, 0.6]  # the step and jump times themselves
+    for t in ts:
+        assert _bits(pm.offset_m(t)) == _bits(_ref_offset_m(pm, t)), t
+        assert _bits(pm.offset_xyz(t)) == _bits(_ref_offset_m(pm, t)), t

@@ -121,6 +121,7 @@ class EyePhantom:
         self.offset_m: Vec = np.zeros(3)
         #: The eye centre now (base frame), kept with the offset for the clearance kernel.
         self._center: Vec = EYE_CENTER_M + self.offset_m
+        self._offset_l: list[float] = self.offset_m.tolist()
         V, F = shell_mesh(cfg)
         with tempfile.TemporaryDirectory(prefix="pcle_eye_") as tmp:
             obj = write_obj(Path(tmp) / "eye_shell.obj", V, F)
@@ -144,7 +145,16 @@ class EyePhantom:
             return
         self.offset_m = off.copy()
         self._center = EYE_CENTER_M + self.offset_m
+        self._offset_l = self.offset_m.tolist()
         pb.resetBasePositionAndOrientation(self.body, self.center_m().tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=self.client)
+
+    def set_offset_xyz(self, x: float, y: float, z: float) -> None:
+        """:meth:`set_offset` from three floats (the physics tick's path: an unchanged offset costs
+        three comparisons)."""
+        ox, oy, oz = self._offset_l
+        if x == ox and y == oy and z == oz:  # np.array_equal's test, element by element
+            return
+        self.set_offset((x, y, z))
 
     def to_eye(self, point_base: ArrayLike) -> Vec:
         """A base-frame point in the eye frame."""

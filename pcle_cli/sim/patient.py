@@ -13,6 +13,7 @@ Kinds (``PatientConfig.kind``):
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -46,6 +47,10 @@ class PatientMotion:
         self._step_cum_m = np.cumsum([s.dz_um * 1e-6 for s in order]) if order else np.zeros(0)
         self._injected: list[tuple[float, float, float]] = []
         self._moving = self._sinusoid or (self._steps and self._step_t.size > 0)
+        # the same values as floats and lists, for offset_xyz
+        self._direction_l: list[float] = self.direction.tolist()
+        self._step_t_l: list[float] = self._step_t.tolist() if self._steps else []
+        self._step_cum_l: list[float] = np.asarray(self._step_cum_m, dtype=float).tolist()
 
     def inject_jump(self, t0_s: float, t1_s: float, dz_m: float) -> None:
         """Add an injected jump of the eye by ``dz_m`` along +z (towards the probe) for ``t0_s <= t < t1_s``."""
@@ -59,15 +64,21 @@ class PatientMotion:
 
     def offset_m(self, t_s: float) -> NDArray[np.float64]:
         """Eye translation at time ``t_s`` (metres, base frame)."""
-        off = np.zeros(3)
+        return np.array(self.offset_xyz(t_s))
+
+    def offset_xyz(self, t_s: float) -> tuple[float, float, float]:
+        """:meth:`offset_m` as three floats (the physics tick's path; the same IEEE operations)."""
+        x = y = z = 0.0
         if self._sinusoid:
             a_m = self.cfg.amplitude_um * 1e-6
-            off += a_m * math.sin(2.0 * math.pi * self.cfg.frequency_hz * t_s + self.phase_rad) * self.direction
-        if self._steps and self._step_t.size:
-            k = int(np.searchsorted(self._step_t, t_s, side="right"))
+            s = a_m * math.sin(2.0 * math.pi * self.cfg.frequency_hz * t_s + self.phase_rad)
+            dx, dy, dz = self._direction_l
+            x, y, z = 0.0 + s * dx, 0.0 + s * dy, 0.0 + s * dz
+        if self._step_t_l:
+            k = bisect.bisect_right(self._step_t_l, t_s)  # np.searchsorted(..., side="right")
             if k:
-                off[2] += self._step_cum_m[k - 1]
-        for t0, t1, dz in self._injected:
+                z += self._step_cum_l[k - 1]
+        for t0, t1, dz_m in self._injected:
             if t0 <= t_s < t1:
-                off[2] += dz
-        return off
+                z += dz_m
+        return x, y, z

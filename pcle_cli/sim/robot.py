@@ -125,15 +125,13 @@ class SherRobot:
             pb.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=client)
         #: Per-joint constants (robot_kernels.K_*): rate step, resolution, half backlash, limits, v_max.
         self._k = np.concatenate([self._vmax * self.dt_s, self._step, 0.5 * self.backlash, self._lower, self._upper,
-                                  self._vmax])
+                                  self._vmax, [self.dt_s, cfg.pid_position_gain, cfg.pid_velocity_gain,
+                                               1.0 if cfg.velocity_feedforward else 0.0]])
         self._k.flags.writeable = False
         #: Geometry of the kinematics kernel (robot_kernels.GEOM_*), fixed at setup.
         self._geom = np.array([cfg.base_height_m, self.lever_m, cfg.tilt_offset_m])
-        self._kp, self._kd = float(cfg.pid_position_gain), float(cfg.pid_velocity_gain)
-        self._feedforward = bool(cfg.velocity_feedforward)
         self._vmax_l = self._vmax.tolist()
-        #: The jammed joint (fault injection; -1: none) and where it is held.
-        self._blocked_k, self._blocked_v = -1, 0.0
+        self._x[rk.X_BLOCKED] = -1.0  # no jammed joint
         # Joint state read once per physics tick (see :meth:`mark_stepped`), and the motor
         # commands last sent per joint (PyBullet keeps a motor's target until it is replaced).
         self._state: tuple[Vec, Vec] | None = None
@@ -206,13 +204,12 @@ class SherRobot:
         + kd (qd_t - qd)`` clipped to ``+-v_max``, then ``q += dt rhs``
         (:func:`~pcle_cli.sim.robot_kernels.motor_step`).
         """
-        rk.motor_step(self._x, self._k, self.dt_s, self._kp, self._kd)
+        rk.motor_step(self._x, self._k)
 
     def advance_exact(self) -> None:
         """One physics tick of ``exact`` stepping: :meth:`apply_control` then :meth:`step_exact` in
         one kernel call, and the joint state of the new tick (no :meth:`mark_stepped` needed)."""
-        rk.command_path(self._x, self._k, self.dt_s, self._feedforward, self._blocked_k, self._blocked_v,
-                        self._kp, self._kd, True)
+        rk.command_path(self._x, self._k, True)
         self._state = None
 
     def sync_body(self) -> None:
@@ -257,22 +254,23 @@ class SherRobot:
         :meth:`step_exact` (or both at once: :meth:`advance_exact`).
         """
         x = self._x
-        rk.command_path(x, self._k, self.dt_s, self._feedforward, self._blocked_k, self._blocked_v,
-                        self._kp, self._kd, False)
+        rk.command_path(x, self._k, False)
         if not self.exact:
             self._send_lists(x[rk.X_OUT:rk.X_OUT + 5].tolist(), x[rk.X_VEL:rk.X_VEL + 5].tolist())
 
     @property
     def blocked(self) -> int | None:
         """Index of the jammed joint (fault injection), or ``None``."""
-        return None if self._blocked_k < 0 else self._blocked_k
+        k = int(self._x[rk.X_BLOCKED])
+        return None if k < 0 else k
 
     def block_joint(self, index: int | None) -> None:
         """Jam joint ``index`` at its present position (fault injection); ``None`` frees it."""
+        x = self._x
         if index is None:
-            self._blocked_k, self._blocked_v = -1, 0.0
-        elif self._blocked_k != index:
-            self._blocked_k, self._blocked_v = int(index), float(self.q()[int(index)])
+            x[rk.X_BLOCKED], x[rk.X_BLOCKED_AT] = -1.0, 0.0
+        elif int(x[rk.X_BLOCKED]) != index:
+            x[rk.X_BLOCKED], x[rk.X_BLOCKED_AT] = float(int(index)), float(self.q()[int(index)])
 
     def _send_lists(self, q_l: list[float], qd_l: list[float]) -> None:
         """Command the motors; a joint whose target and velocity are unchanged keeps its command."""

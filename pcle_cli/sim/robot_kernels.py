@@ -20,15 +20,18 @@ import numpy as np
 from pcle_cli.jit import kernel
 
 # ---------------------------------------------------------------- layouts
-#: Offsets in the state array ``x`` (30 floats, five joints each): the joint positions and
+#: Offsets in the state array ``x`` (32 floats): five joints each of the joint positions and
 #: velocities of the exact recurrence, the clipped target, the rate-limited reference, the
-#: motor target after quantiser and backlash, and the motor's velocity target.
-X_Q, X_QD, X_TARGET, X_REF, X_OUT, X_VEL = 0, 5, 10, 15, 20, 25
-X_SIZE = 30
-#: Offsets in the constants array ``k`` (30 floats): the rate limit per tick (``v_max dt``),
-#: the resolution, half the backlash, the lower and upper limits and ``v_max``.
-K_RATE, K_STEP, K_HALF, K_LOWER, K_UPPER, K_VMAX = 0, 5, 10, 15, 20, 25
-K_SIZE = 30
+#: motor target after quantiser and backlash, and the motor's velocity target; then the jammed
+#: joint (fault injection; -1: none) and the position it is held at.
+X_Q, X_QD, X_TARGET, X_REF, X_OUT, X_VEL, X_BLOCKED, X_BLOCKED_AT = 0, 5, 10, 15, 20, 25, 30, 31
+X_SIZE = 32
+#: Offsets in the constants array ``k`` (34 floats): five joints each of the rate limit per tick
+#: (``v_max dt``), the resolution, half the backlash, the lower and upper limits and ``v_max``;
+#: then the physics time step, the motor's position and velocity gains and the velocity
+#: feed-forward switch (1.0: on).
+K_RATE, K_STEP, K_HALF, K_LOWER, K_UPPER, K_VMAX, K_DT, K_KP, K_KD, K_FEEDFORWARD = 0, 5, 10, 15, 20, 25, 30, 31, 32, 33
+K_SIZE = 34
 #: Offsets in the kinematics array ``kin`` (51 floats) of one joint state: lens position (3),
 #: lens rotation (3 x 3, row-major; column 2 is the optical axis), handle position (3), the
 #: geometric Jacobian (6 x 5, row-major: linear rows then angular) and the lens twist
@@ -40,13 +43,17 @@ GEOM_BASE, GEOM_LEVER, GEOM_TILT_OFFSET = 0, 1, 2
 
 
 @kernel
-def command_path(x: np.ndarray, k: np.ndarray, dt: float, feedforward: bool, blocked_k: int, blocked_v: float,
-                 kp: float, kd: float, exact: bool) -> None:  # pragma: no cover - compiled
+def command_path(x: np.ndarray, k: np.ndarray, exact: bool) -> None:  # pragma: no cover - compiled
     """One physics tick of the command path (rate limit, quantiser, backlash, limits) in ``x``.
 
-    ``blocked_k`` is the jammed joint (``-1``: none), held at ``blocked_v``. With ``exact``,
-    the motor recurrence follows for the same tick (:func:`motor_step`'s arithmetic).
+    A jammed joint (``x[X_BLOCKED]``) is held at ``x[X_BLOCKED_AT]``. With ``exact``, the motor
+    recurrence follows for the same tick (:func:`motor_step`'s arithmetic).
     """
+    dt = k[K_DT]
+    kp = k[K_KP]
+    kd = k[K_KD]
+    feedforward = k[K_FEEDFORWARD] != 0.0
+    blocked = x[X_BLOCKED]
     for j in range(5):
         ms = k[K_RATE + j]
         ref = x[X_REF + j]
@@ -75,8 +82,8 @@ def command_path(x: np.ndarray, k: np.ndarray, dt: float, feedforward: bool, blo
         a = k[K_UPPER + j]
         if a < o:
             o = a
-        if blocked_k == j:  # injected fault: the joint is jammed where it stopped
-            o = blocked_v
+        if blocked == j:  # injected fault: the joint is jammed where it stopped
+            o = x[X_BLOCKED_AT]
         vm = k[K_VMAX + j]
         vt = 0.0
         if feedforward:  # the step rate as the velocity target, min(max(., -vm), vm)
@@ -101,9 +108,12 @@ def command_path(x: np.ndarray, k: np.ndarray, dt: float, feedforward: bool, blo
 
 
 @kernel
-def motor_step(x: np.ndarray, k: np.ndarray, dt: float, kp: float, kd: float) -> None:  # pragma: no cover - compiled
+def motor_step(x: np.ndarray, k: np.ndarray) -> None:  # pragma: no cover - compiled
     """PyBullet's motor constraint as a recurrence, one tick: ``rhs = kp ((q_t - q) / dt) + qd +
     kd (qd_t - qd)`` clipped to ``+-v_max``, then ``q += dt rhs``."""
+    dt = k[K_DT]
+    kp = k[K_KP]
+    kd = k[K_KD]
     for j in range(5):
         q = x[X_Q + j]
         v = x[X_QD + j]

@@ -228,26 +228,26 @@ class World:
         the motor recurrence are one kernel call (:meth:`SherRobot.advance_exact`), and only the
         MTM's client is stepped in PyBullet.
         """
-        robot, contact, hooks, patient = self.robot, self.contact, self._pre_step, self.patient
-        exact, mtm_client, every = self._exact, self.mtm_client, self._contact_every
-        advance = robot.advance_exact if exact else robot.apply_control
         for _ in range(n):
             tick = self.tick
-            if tick % every == 0:
+            if tick % self._contact_every == 0:
                 self.contact_now()
-            if contact.current.force_n > 0.0:
+            if self.contact.current.force_n > 0.0:
                 self._push_tissue_force()
-            if hooks:
-                for fn in hooks:
+            if self._pre_step:
+                for fn in self._pre_step:
                     fn(self)
-            advance()
-            if patient.moving:  # a still eye stays where it is (its offset is zero)
-                self.eye.set_offset(patient.offset_m((tick + 1) / self.physics_hz))
-            if not exact:
+            if self._exact:
+                self.robot.advance_exact()
+            else:
+                self.robot.apply_control()
+            if self.patient.moving:  # a still eye stays where it is (its offset is zero)
+                self.eye.set_offset_xyz(*self.patient.offset_xyz((tick + 1) / self.physics_hz))
+            if not self._exact:
                 pb.stepSimulation(physicsClientId=self.client)
-                robot.mark_stepped()
-            if mtm_client is not None:
-                pb.stepSimulation(physicsClientId=mtm_client)
+                self.robot.mark_stepped()
+            if self.mtm_client is not None:
+                pb.stepSimulation(physicsClientId=self.mtm_client)
                 self.mtm.mark_stepped()
             self.tick = tick + 1
 

@@ -221,11 +221,13 @@ class SherRobot:
 
     def q(self) -> Vec:
         """Joint positions (m, m, m, rad, rad)."""
-        return self.joint_state()[0].copy()
+        state = self._state
+        return (self.joint_state() if state is None else state)[0].copy()
 
     def qd(self) -> Vec:
         """Joint velocities (m/s, m/s, m/s, rad/s, rad/s)."""
-        return self.joint_state()[1].copy()
+        state = self._state
+        return (self.joint_state() if state is None else state)[1].copy()
 
     def q_target(self) -> Vec:
         """The last target given to :meth:`set_joint_targets` (after clipping)."""
@@ -296,7 +298,9 @@ class SherRobot:
 
     def _kinematics_now(self) -> _KinViews:
         """The kinematics of this tick's joint state (computed on the first read after a step)."""
-        state = self.joint_state()
+        state = self._state
+        if state is None:
+            state = self.joint_state()
         if state is not self._kin_state:  # the loop asks several times per tick at one joint state
             rk.kinematics(state[0], state[1], self._geom, self._kin)
             self._kin_state = state

@@ -297,7 +297,9 @@ class World:
         which is new after every physics step and every reset; the eye moves only in a step.
         """
         robot = self.robot
-        state = robot.joint_state()
+        state = robot._state
+        if state is None:
+            state = robot.joint_state()
         if state is not self._clearance_state:
             robot._kinematics_now()  # the lens pose of this joint state, in the robot's buffer
             surface, eye = self.surface, self.eye

@@ -19,8 +19,10 @@ shares nothing with the SHER but the clock, and stepping it alone costs a fracti
 of both). Random streams come from :meth:`World.rng` (``default_rng([seed, stream_id])``).
 
 Stepping (``robot.stepping``): ``pybullet`` steps the SHER's client with ``stepSimulation``;
-``exact`` advances the SHER by its motor recurrence (:meth:`SherRobot.step_exact`, the same
-values to 1e-9 m) and steps only the MTM's client.
+``exact`` advances the SHER's command path and motor recurrence in one compiled call per tick
+(:meth:`SherRobot.advance_exact`, the same values to 1e-9 m) and steps only the MTM's client.
+The clearance is the compiled ray query (:mod:`pcle_cli.sim.tissue_kernels`) on the lens pose
+in the robot's kinematics buffer, once per joint state.
 """
 
 from __future__ import annotations

@@ -24,9 +24,10 @@ drives the joint velocity to ``rhs = kp (q_t - q) / dt + qd + kd (qd_t - qd)``, 
 deadbeat, ``qd+ = clip((q_t - q) / dt + qd_t, +-v_max)``. ``pybullet`` lets PyBullet's
 ``stepSimulation`` do it (the model of record); ``exact`` runs that recurrence in a compiled
 kernel, fused with the command path (:func:`~pcle_cli.sim.robot_kernels.command_path`, one
-call per physics tick), without stepping the SHER's PyBullet client (about 40x cheaper). The two agree to 1e-9 m over a
-whole trial (tests/test_robot.py) as long as the motor force stays below ``max_force_n`` (50 N;
-gravity on the 10 g links and tissue contact forces are far below it). In ``exact`` mode the
+call per physics tick), without stepping the SHER's PyBullet client (about 40x cheaper). The
+two agree to 1e-9 m over a whole trial (tests/test_robot.py) as long as the motor force stays
+below ``max_force_n`` (50 N; gravity on the 10 g links and tissue contact forces are far below
+it). In ``exact`` mode the
 PyBullet body follows the recurrence only when :meth:`SherRobot.sync_body` is called (the GUI
 view does); the URDF, kinematics and Jacobians are PyBullet's in both modes.
 
@@ -146,8 +147,7 @@ class SherRobot:
         x = self._x
         self._xv_q, self._xv_qd = x[rk.X_Q:rk.X_Q + 5], x[rk.X_QD:rk.X_QD + 5]
         self._xv_target, self._xv_out = x[rk.X_TARGET:rk.X_TARGET + 5], x[rk.X_OUT:rk.X_OUT + 5]
-        self._zero5 = np.zeros(5)
-        self._zero5.flags.writeable = False
+        self._zero5 = np.zeros(5)  # the velocity of fk / handle_fk / jacobian(q) (the kernel only reads it)
         self.reset(np.clip(np.zeros(5), self._lower, self._upper))
 
     # ------------------------------------------------------------------ limits

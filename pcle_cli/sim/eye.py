@@ -173,8 +173,11 @@ class EyePhantom:
         distance back along the ray to the surface), ``inf`` when the ray misses. Compiled
         (:func:`~pcle_cli.sim.tissue_kernels.signed_ray_base`) for a ray that needs one bracket.
         """
-        o = np.asarray(origin_base, dtype=float).reshape(3)
-        d = np.asarray(direction_base, dtype=float).reshape(3)
+        o, d = origin_base, direction_base
+        if not (type(o) is np.ndarray and o.shape == (3,) and o.dtype == np.float64):
+            o = np.asarray(o, dtype=float).reshape(3)
+        if not (type(d) is np.ndarray and d.shape == (3,) and d.dtype == np.float64):
+            d = np.asarray(d, dtype=float).reshape(3)
         surface = self.surface
         t = signed_ray_base(surface._modes, surface._params, o, self._center, d)
         if t == t:  # nan: the sampled path

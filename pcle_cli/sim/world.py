@@ -224,11 +224,12 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics ticks.
 
-        Each tick: the contact model's pre-step (:meth:`_contact_pre_step`), the pre-step hooks
-        (:meth:`add_pre_step_hook`, when there are any), the SHER's command path, the patient
-        motion for the new tick, then the stepping: with ``exact`` stepping the command path and
-        the motor recurrence are one kernel call (:meth:`SherRobot.advance_exact`), and only the
-        MTM's client is stepped in PyBullet.
+        Each tick: the contact model's pre-step (sample the contact each control period,
+        :meth:`contact_now`; push the tissue's force on the tip, :meth:`_push_tissue_force`), the
+        pre-step hooks (:meth:`add_pre_step_hook`, when there are any), the SHER's command path,
+        the patient motion for the new tick, then the stepping: with ``exact`` stepping the
+        command path and the motor recurrence are one kernel call (:meth:`SherRobot.advance_exact`),
+        and only the MTM's client is stepped in PyBullet.
         """
         for _ in range(n):
             tick = self.tick
@@ -325,14 +326,6 @@ class World:
             else:
                 self.contact.sample(self.time_s, c, period_s=period_s)
         return self.contact.current
-
-    def _contact_pre_step(self) -> None:
-        """The contact model's pre-step (:meth:`step` runs it inline, first in each tick): sample
-        contact each control period; push the tissue's force on the tip."""
-        if self.tick % self._contact_every == 0:
-            self.contact_now()
-        if self.contact.current.force_n > 0.0:
-            self._push_tissue_force()
 
     def _push_tissue_force(self) -> None:
         """Apply the contact model's force on the lens in PyBullet for the next physics step."""

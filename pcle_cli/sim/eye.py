@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.profile import EyeConfig
 from pcle_cli.sim.tissue import RetinaSurface
+from pcle_cli.sim.tissue_kernels import signed_ray_base
 
 Vec = NDArray[np.float64]
 
@@ -118,6 +119,9 @@ class EyePhantom:
         self.cfg = cfg
         self.surface = surface
         self.offset_m: Vec = np.zeros(3)
+        #: The eye centre now (base frame), kept with the offset for the clearance kernel.
+        self._center: Vec = EYE_CENTER_M + self.offset_m
+        self._offset_l: list[float] = self.offset_m.tolist()
         V, F = shell_mesh(cfg)
         with tempfile.TemporaryDirectory(prefix="pcle_eye_") as tmp:
             obj = write_obj(Path(tmp) / "eye_shell.obj", V, F)
@@ -140,7 +144,17 @@ class EyePhantom:
         if np.array_equal(off, self.offset_m):
             return
         self.offset_m = off.copy()
+        self._center = EYE_CENTER_M + self.offset_m
+        self._offset_l = self.offset_m.tolist()
         pb.resetBasePositionAndOrientation(self.body, self.center_m().tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=self.client)
+
+    def set_offset_xyz(self, x: float, y: float, z: float) -> None:
+        """:meth:`set_offset` from three floats (the physics tick's path: an unchanged offset costs
+        three comparisons)."""
+        ox, oy, oz = self._offset_l
+        if x == ox and y == oy and z == oz:  # np.array_equal's test, element by element
+            return
+        self.set_offset((x, y, z))
 
     def to_eye(self, point_base: ArrayLike) -> Vec:
         """A base-frame point in the eye frame."""
@@ -156,9 +170,19 @@ class EyePhantom:
         """Signed distance along the unit ``direction_base`` from ``origin_base`` to the retina.
 
         Positive in free space, negative when the origin lies inside the tissue (minus the
-        distance back along the ray to the surface), ``inf`` when the ray misses.
+        distance back along the ray to the surface), ``inf`` when the ray misses. Compiled
+        (:func:`~pcle_cli.sim.tissue_kernels.signed_ray_base`) for a ray that needs one bracket.
         """
-        return self.surface.signed_ray_distance(self.to_eye(origin_base), direction_base)
+        o, d = origin_base, direction_base
+        if not (type(o) is np.ndarray and o.shape == (3,) and o.dtype == np.float64):
+            o = np.asarray(o, dtype=float).reshape(3)
+        if not (type(d) is np.ndarray and d.shape == (3,) and d.dtype == np.float64):
+            d = np.asarray(d, dtype=float).reshape(3)
+        surface = self.surface
+        t = signed_ray_base(surface._modes, surface._params, o, self._center, d)
+        if t == t:  # nan: the sampled path
+            return t
+        return surface.signed_ray_distance(o - self._center, d)
 
     def surface_point_under(self, origin_base: ArrayLike, direction_base: ArrayLike) -> Vec:
         """Base-frame retina point hit by the ray (``nan`` when it misses)."""

@@ -42,6 +42,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from pcle_cli.jit import kernel
 from pcle_cli.sim.filters import filter_sparse, line_kernel
 
 #: The owning :class:`~pcle_cli.sim.imaging.PcleImager` (not imported: it imports this module).
@@ -141,7 +142,9 @@ class OutputGridRenderer:
         cell_px2 = s * s * math.sqrt(3.0) / 2.0
         flat = spot_sum_px(spot_px) / cell_px2
         self.a = 1.0 / (cfg.full_scale_e * flat)
-        self._ar2 = np.full((n, n), (self.a * cfg.read_noise_e) ** 2, np.float32)
+        self._ar2_f32 = np.float32((self.a * cfg.read_noise_e) ** 2)
+        self._black_f32 = np.float32(cfg.black_level_e / cfg.full_scale_e)
+        self._glow_or_empty = self.glow if self.glow is not None else np.empty((0, 0), np.float32)
         # Pre-filtered bank: white noise at the detector pitch, the removal Gaussian, the bin.
         rng = np.random.default_rng([imager.seed, GRID_BANK_STREAM])
         big = 2 * n * b
@@ -151,8 +154,6 @@ class OutputGridRenderer:
             z = cv2.resize(z, (2 * n, 2 * n), interpolation=cv2.INTER_AREA)
         self._bank = np.ascontiguousarray(z, dtype=np.float32)
         self._offset_block: tuple[int, list[list[int]]] = (-1, [])
-        self._sig = np.empty((n, n), np.float32)
-        self._var = np.empty((n, n), np.float32)
         self._grids: dict[tuple[int, int], dict[str, object]] = {}
 
     # ------------------------------------------------------------------ sampling
@@ -192,6 +193,13 @@ class OutputGridRenderer:
 
     def optical(self, distance_m: float, xy_m: np.ndarray, roll_rad: float, speed_m_s: np.ndarray) -> np.ndarray:
         """The blurred tissue (optics, bundle, motion) on the output grid; a view into reused buffers."""
+        img, o = self._optical(distance_m, xy_m, roll_rad, speed_m_s)
+        n = self.n
+        return img[o:o + n, o:o + n]
+
+    def _optical(self, distance_m: float, xy_m: np.ndarray, roll_rad: float,
+                 speed_m_s: np.ndarray) -> tuple[np.ndarray, int]:
+        """:meth:`optical` as a reused C-contiguous buffer and the offset of the frame's window in it."""
         tex = self.imager.texture
         sigma_um = self.total_sigma_um(distance_m)
         j, k = self._choose(sigma_um)
@@ -221,11 +229,10 @@ class OutputGridRenderer:
         if length_px > 0.5:
             ang = math.atan2(float(speed_m_s[1]), float(speed_m_s[0])) - roll_rad
             img = filter_sparse(img, line_kernel(length_px, ang), g["motion"], g["scratch"])  # type: ignore[arg-type]
-        n, o = self.n, int(g["o"])  # type: ignore[call-overload]
         if f > 1:
             img = cv2.resize(img, (m * f, m * f), dst=g["up"], interpolation=cv2.INTER_LINEAR)
-            return img[o:o + n, o:o + n]
-        return img
+            return img, int(g["o"])  # type: ignore[call-overload]
+        return img, 0
 
     def _offsets(self, frame_index: int) -> tuple[int, int]:
         block, row = divmod(frame_index, OFFSET_BLOCK_N)
@@ -242,22 +249,57 @@ class OutputGridRenderer:
         """One processed frame (a new float32 array in [0, 1])."""
         im = self.imager
         cfg = im.cfg
-        img = self.optical(distance_m, xy_m, roll_rad, speed_m_s)
+        img, io = self._optical(distance_m, xy_m, roll_rad, speed_m_s)
         gain = cfg.photons_peak_e * im.collection(distance_m) / cfg.full_scale_e
-        sig, var = self._sig, self._var
-        cv2.multiply(img, self.field, dst=sig, scale=gain)
-        if self.glow is not None:
-            mean = cv2.mean(img)[0]
-            cv2.scaleAdd(self.glow, mean * gain, sig, dst=sig)
-        # variance (processed units^2) = a * signal + (a * read)^2; then sd x a window of the bank
-        cv2.scaleAdd(sig, self.a, self._ar2, dst=var)
-        np.maximum(var, 0.0, out=var)
-        cv2.sqrt(var, dst=var)
         o1, o2 = self._offsets(frame_index)
         n = self.n
         out = np.empty((n, n), np.float32)
-        cv2.multiply(var, self._bank[o1:o1 + n, o2:o2 + n], dst=out)
-        cv2.add(out, sig, dst=out)
-        if cfg.black_level_e > 0.0:
-            np.subtract(out, np.float32(cfg.black_level_e / cfg.full_scale_e), out=out)
-        return np.clip(out, 0.0, 1.0, out=out)
+        _frame_tail(img, io, self.field, self._glow_or_empty, self._bank, o1, o2, gain, self.a, self._ar2_f32,
+                    self._black_f32, out)
+        return out
+
+
+@kernel
+def _frame_tail(img: np.ndarray, io: int, field: np.ndarray, glow: np.ndarray, bank: np.ndarray, o1: int, o2: int,
+                gain: float, a: float, ar2: np.float32, black: np.float32,
+                out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The per-pixel tail of a frame in one pass: field and glow maps, noise, black level, clip.
+
+    ``img`` is the optical image, its ``n`` x ``n`` window at ``(io, io)`` is the frame's (a
+    C-contiguous buffer, so that the loops vectorise); ``sig = gain img field (+ mean(img) gain glow)``; ``out = clip(sig + sqrt(max(a sig + ar2, 0))
+    bank[o1 + i, o2 + j] - black, 0, 1)``, in float32 as the OpenCV calls it replaces (the scale
+    factors rounded to float32, products in the same order; the mean of ``img`` summed in
+    float64). ``glow`` of size 0 means no glow.
+    """
+    n = out.shape[0]
+    gain32 = np.float32(gain)
+    a32 = np.float32(a)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    alpha = zero
+    if glow.size > 0:
+        col = np.zeros(n)  # per-column partial sums: the inner loop vectorises
+        for i in range(n):
+            r_img = img[io + i, io:io + n]
+            for j in range(n):
+                col[j] += r_img[j]
+        alpha = np.float32(col.sum() / (n * n) * gain)
+    for i in range(n):
+        r_img = img[io + i, io:io + n]
+        r_field = field[i]
+        r_bank = bank[o1 + i, o2:o2 + n]
+        r_out = out[i]
+        if glow.size > 0:
+            r_glow = glow[i]
+            for j in range(n):
+                r_out[j] = r_glow[j] * alpha + gain32 * r_img[j] * r_field[j]
+        else:
+            for j in range(n):
+                r_out[j] = gain32 * r_img[j] * r_field[j]
+        for j in range(n):
+            s = r_out[j]
+            v = s * a32 + ar2
+            v = v if v > zero else zero
+            x = np.sqrt(v) * r_bank[j] + s - black
+            x = x if x > zero else zero
+            r_out[j] = x if x < one else one

@@ -1,0 +1,117 @@
+"""The frame path's compiled kernels against the OpenCV passes they replaced (issue #15).
+
+- :func:`pcle_cli.focus.cr._cr_sums`: the per-pixel arithmetic is the old one (float32
+  differences, the x9 scaling and the minimum in the image's dtype; uint exact), only the
+  float64 summation order differs, so CR agrees to 1e-12 (uint images: exactly).
+- :func:`pcle_cli.sim.output_grid._frame_tail`: the field/glow maps, noise scaling, black
+  level and clip in float32; the old code used OpenCV's scaleAdd (a fused multiply-add on
+  this machine) and a float64 mean in another order, so pixels agree within two float32
+  units in the last place.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from pcle_cli.focus.cr import cr
+
+
+def _cr_opencv(image: np.ndarray) -> float:
+    """The OpenCV implementation of CR before the kernel (pcle_cli/focus/cr.py at bfb38d2)."""
+    f = np.ascontiguousarray(image)
+    blurs = []
+    for axis in (0, 1):
+        n = f.shape[axis]
+        if axis == 0:
+            p = cv2.copyMakeBorder(f, 5, 4, 0, 0, cv2.BORDER_REPLICATE)
+            d_f = cv2.absdiff(f[1:, :], f[:-1, :])
+            d_d = cv2.absdiff(p[10:n + 9, :], p[1:n, :])
+        else:
+            p = cv2.copyMakeBorder(f, 0, 0, 5, 4, cv2.BORDER_REPLICATE)
+            d_f = cv2.absdiff(f[:, 1:], f[:, :-1])
+            d_d = cv2.absdiff(p[:, 10:n + 9], p[:, 1:n])
+        s_f = cv2.sumElems(d_f)[0]
+        s_min = cv2.sumElems(cv2.min(cv2.multiply(d_f, 9.0), d_d))[0] / 9
+        if s_f <= 0.0:
+            return 0.0
+        blurs.append(s_min / s_f)
+    return float(min(1.0, max(0.0, 1.0 - max(blurs))))
+
+
+def _images(rng: np.random.Generator, shape: tuple[int, int]) -> list[np.ndarray]:
+    base = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), 1.3) + 0.02 * rng.random(shape)
+    base = (base - base.min()) / max(float(np.ptp(base)), 1e-9)
+    return [base.astype(np.float32), base.astype(np.float64), (base * 255).astype(np.uint8),
+            (base * 65535).astype(np.uint16)]
+
+
+@pytest.mark.parametrize("shape", [(181, 181), (64, 97), (2, 2), (3, 12), (12, 3), (9, 9), (10, 8), (1, 5)])
+def test_cr_kernel_matches_the_opencv_passes(shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(sum(shape))
+    for img in _images(rng, shape):
+        if min(shape) < 2:
+            assert cr(img) == 0.0
+            continue
+        ref = _cr_opencv(img)
+        if img.dtype.kind == "u":
+            assert cr(img) == pytest.approx(ref, rel=0, abs=1e-15), img.dtype
+        else:
+            assert cr(img) == pytest.approx(ref, rel=1e-12, abs=1e-15), img.dtype
+
+
+def test_cr_kernel_on_a_non_contiguous_view_and_a_sharp_edge() -> None:
+    rng = np.random.default_rng(7)
+    big = rng.random((200, 220)).astype(np.float32)
+    view = big[5:186, 11:192]
+    assert cr(view) == pytest.approx(_cr_opencv(np.ascontiguousarray(view)), rel=1e-12)
+    edge = np.zeros((40, 40), np.uint8)
+    edge[:, 20:] = 200
+    assert cr(edge) == pytest.approx(_cr_opencv(edge), abs=1e-15)
+    assert cr(edge.T) == pytest.approx(_cr_opencv(np.ascontiguousarray(edge.T)), abs=1e-15)
+
+
+def _tail_opencv(img: np.ndarray, field: np.ndarray, glow: np.ndarray | None, bank_win: np.ndarray, gain: float,
+                 a: float, ar2: float, black: float) -> np.ndarray:
+    """The OpenCV tail of OutputGridRenderer.render before the kernel (bfb38d2)."""
+    n = img.shape[0]
+    sig = np.empty((n, n), np.float32)
+    var = np.empty((n, n), np.float32)
+    cv2.multiply(img, field, dst=sig, scale=gain)
+    if glow is not None:
+        cv2.scaleAdd(glow, cv2.mean(img)[0] * gain, sig, dst=sig)
+    cv2.scaleAdd(sig, a, np.full((n, n), ar2, np.float32), dst=var)
+    np.maximum(var, 0.0, out=var)
+    cv2.sqrt(var, dst=var)
+    out = np.empty((n, n), np.float32)
+    cv2.multiply(var, bank_win, dst=out)
+    cv2.add(out, sig, dst=out)
+    if black > 0.0:
+        np.subtract(out, np.float32(black), out=out)
+    return np.clip(out, 0.0, 1.0, out=out)
+
+
+@pytest.mark.parametrize("glow", [True, False])
+@pytest.mark.parametrize("black", [0.0, 0.01])
+@pytest.mark.parametrize("offset", [0, 3])
+def test_frame_tail_matches_the_opencv_passes(glow: bool, black: float, offset: int) -> None:
+    from pcle_cli.sim.output_grid import _frame_tail
+
+    rng = np.random.default_rng(3)
+    n = 57
+    buf = rng.random((n + 2 * offset, n + 2 * offset)).astype(np.float32) * 0.8
+    img = buf[offset:offset + n, offset:offset + n]
+    field = (0.5 + 0.5 * rng.random((n, n))).astype(np.float32)
+    glow_map = (0.1 * rng.random((n, n))).astype(np.float32)
+    bank = rng.standard_normal((2 * n, 2 * n)).astype(np.float32)
+    gain, a, ar2 = 1.37, 2.5e-4, (2.5e-4 * 10.0) ** 2
+    o1, o2 = 11, 40
+    ref = _tail_opencv(np.ascontiguousarray(img), field, glow_map if glow else None, bank[o1:o1 + n, o2:o2 + n],
+                       gain, a, ar2, black)
+    out = np.empty((n, n), np.float32)
+    _frame_tail(buf, offset, field, glow_map if glow else np.empty((0, 0), np.float32), bank, o1, o2, gain, a,
+                np.float32(ar2), np.float32(black), out)
+    assert ref.min() == 0.0 and ref.max() == 1.0  # both clip ends are exercised
+    np.testing.assert_allclose(out, ref, rtol=0, atol=2.5e-7)
+    assert np.mean(out != ref) < 0.5  # rounding, not a different formula

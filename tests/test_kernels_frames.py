@@ -1,8 +1,9 @@
 """The frame path's compiled kernels against the OpenCV passes they replaced (issue #15).
 
-- :func:`pcle_cli.focus.cr._cr_sums`: the per-pixel arithmetic is the old one (float32
-  differences, the x9 scaling and the minimum in the image's dtype; uint exact), only the
-  float64 summation order differs, so CR agrees to 1e-12 (uint images: exactly).
+- :func:`pcle_cli.focus.cr._cr_sums` (float images): the per-pixel arithmetic is the old one
+  (differences, the x9 scaling and the minimum in the image's dtype), only the float64
+  summation order differs, so CR agrees to 1e-12. uint8/uint16 images keep the OpenCV
+  passes (exact); they are checked here too.
 - :func:`pcle_cli.sim.output_grid._frame_tail`: the field/glow maps, noise scaling, black
   level and clip in float32; the old code used OpenCV's scaleAdd (a fused multiply-add on
   this machine) and a float64 mean in another order, so pixels agree within two float32

@@ -9,15 +9,16 @@ average along that axis:
 
 Because d_I - d_IB = sum min(|dI|, |dB|), and the backward difference of a 9-tap moving
 average is (I(i+4) - I(i-5)) / 9, the implementation needs no filtering at all: per axis,
-two absolute differences, a scaling, a minimum and two sums, all in one compiled pass over
-the image (:func:`_cr_sums`, about 28 us on a 181 x 181 float32 frame against 85 us for the
-OpenCV passes it replaces).
+two absolute differences, a scaling, a minimum and two sums. Float images (the simulator's
+frames) take one compiled kernel (:func:`_cr_sums`: about 28 us on a 181 x 181 float32 frame
+against 85 us for the OpenCV passes); uint8/uint16 images keep the OpenCV passes, whose
+8/16-bit SIMD is faster there (one border copy, two absdiffs, a scaling, a minimum, two sums).
 
 Border handling: the 9-tap average replicates the edge pixels (OpenCV BORDER_REPLICATE,
 scipy ``mode="nearest"``); differences are taken only between pixels inside the image.
 
-Precision: uint8 and uint16 images are differenced exactly and summed in 64-bit integers
-(the result is exact); float32 and float64 images are differenced, scaled by 9 and compared
+Precision: uint8 and uint16 images are differenced in their own dtype, exactly (saturating
+integer arithmetic, sums exact in float64); float32 and float64 images are differenced, scaled by 9 and compared
 in their own precision (float32 differences round at a relative 6e-8) and summed in float64;
 other dtypes are converted to float64. The result agrees with the straightforward float64
 version (tests/test_cr.py) within 1e-6.
@@ -28,6 +29,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 
 from pcle_cli.errors import ImageError
@@ -55,16 +57,17 @@ def _prepare(image: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def _cr_sums(f: np.ndarray, nine: Any, acc: np.ndarray) -> None:  # pragma: no cover - compiled
+def _cr_sums(f: np.ndarray, one: Any, nine: Any, acc: np.ndarray) -> None:  # pragma: no cover - compiled
     """Fill ``acc[:4]`` with (sum |dI| down the rows, sum min(9 |dI|, |dD|) down the rows,
     the same two along the rows).
 
     ``dD`` is the difference of two samples nine apart, I(i+4) - I(i-5) with indices clamped
     to the image: nine times the backward difference of the 9-tap moving average (replicated
-    border). ``f`` is float32/float64 (differenced, scaled by ``nine`` of the same dtype and
-    compared in that precision, as the old OpenCV absdiff/multiply/min; ``acc`` float64) or
-    int32 (differenced in int64, exact; ``acc`` int64). Per-column partial sums keep the inner
-    loops vectorisable; they are added at the end.
+    border). ``f`` is float32/float64 and ``one``/``nine`` scalars of its dtype: each pixel is
+    read as ``x * one`` (exact), differenced, scaled by nine and compared in the image's
+    precision, as OpenCV's absdiff/multiply/min did; the sums are float64 (``acc``). An integer
+    image with int64 ``one``/``nine`` and ``acc`` would be exact too, but slower than OpenCV.
+    Per-column partial sums keep the inner loops vectorisable; they are added at the end.
     """
     h, w = f.shape
     col_f = np.zeros(w, acc.dtype)
@@ -77,29 +80,29 @@ def _cr_sums(f: np.ndarray, nine: Any, acc: np.ndarray) -> None:  # pragma: no c
         a_hi = f[min(i + 4, h - 1)]
         a_lo = f[max(i - 5, 0)]
         for j in range(w):
-            d = abs(r[j] - prev[j])
+            d = abs(r[j] * one - prev[j] * one)
             d9 = d * nine
-            dd = abs(a_hi[j] - a_lo[j])
+            dd = abs(a_hi[j] * one - a_lo[j] * one)
             col_f[j] += d
             col_m[j] += d9 if d9 < dd else dd
     for i in range(h):  # along the rows
         r = f[i]
         for j in range(5, w - 4):  # along the row, inside it
-            d = abs(r[j] - r[j - 1])
+            d = abs(r[j] * one - r[j - 1] * one)
             d9 = d * nine
-            dd = abs(r[j + 4] - r[j - 5])
+            dd = abs(r[j + 4] * one - r[j - 5] * one)
             row_f[j] += d
             row_m[j] += d9 if d9 < dd else dd
         for j in range(1, min(5, w)):  # near the start, indices clamped (replicated border)
-            d = abs(r[j] - r[j - 1])
+            d = abs(r[j] * one - r[j - 1] * one)
             d9 = d * nine
-            dd = abs(r[min(j + 4, w - 1)] - r[0])
+            dd = abs(r[min(j + 4, w - 1)] * one - r[0] * one)
             row_f[j] += d
             row_m[j] += d9 if d9 < dd else dd
         for j in range(max(5, w - 4), w):  # near the end
-            d = abs(r[j] - r[j - 1])
+            d = abs(r[j] * one - r[j - 1] * one)
             d9 = d * nine
-            dd = abs(r[w - 1] - r[j - 5])
+            dd = abs(r[w - 1] * one - r[j - 5] * one)
             row_f[j] += d
             row_m[j] += d9 if d9 < dd else dd
     acc[0] = col_f.sum()
@@ -110,13 +113,33 @@ def _cr_sums(f: np.ndarray, nine: Any, acc: np.ndarray) -> None:  # pragma: no c
 
 def _sums(f: np.ndarray) -> tuple[float, float, float, float]:
     """(s_f, s_min) down the rows, then along them (s_min already divided by 9)."""
-    if f.dtype.kind == "u":
-        acc = np.zeros(4, np.int64)
-        _cr_sums(f.astype(np.int32), np.int64(LOWPASS_TAPS_N), acc)
-    else:
-        acc = np.zeros(4, np.float64)
-        _cr_sums(f, f.dtype.type(LOWPASS_TAPS_N), acc)
+    if f.dtype.kind == "u":  # OpenCV's saturating 8/16-bit SIMD is faster than 64-bit integer sums
+        return (*_axis_sums_opencv(f, 0), *_axis_sums_opencv(f, 1))
+    acc = np.zeros(4, np.float64)
+    _cr_sums(f, f.dtype.type(1), f.dtype.type(LOWPASS_TAPS_N), acc)
     return (float(acc[0]), float(acc[1]) / LOWPASS_TAPS_N, float(acc[2]), float(acc[3]) / LOWPASS_TAPS_N)
+
+
+def _axis_sums_opencv(f: np.ndarray, axis: int) -> tuple[float, float]:
+    """(sum |dI|, sum min(|dI|, |dB|)) along ``axis`` for a uint8/uint16 image, in OpenCV.
+
+    min(|dI|, |dB|) = min(9 |dI|, |I(i+4) - I(i-5)|) / 9 (indices clamped: a replicated
+    border), exact in saturating integer arithmetic (the saturated 9 |dI| is only ever
+    compared against a value that fits the dtype); the sums are exact in float64.
+    """
+    half = LOWPASS_TAPS_N // 2
+    n = f.shape[axis]
+    if axis == 0:
+        p = cv2.copyMakeBorder(f, half + 1, half, 0, 0, cv2.BORDER_REPLICATE)
+        d_f = cv2.absdiff(f[1:, :], f[:-1, :])
+        d_d = cv2.absdiff(p[LOWPASS_TAPS_N + 1:n + LOWPASS_TAPS_N, :], p[1:n, :])
+    else:
+        p = cv2.copyMakeBorder(f, 0, 0, half + 1, half, cv2.BORDER_REPLICATE)
+        d_f = cv2.absdiff(f[:, 1:], f[:, :-1])
+        d_d = cv2.absdiff(p[:, LOWPASS_TAPS_N + 1:n + LOWPASS_TAPS_N], p[:, 1:n])
+    s_f = cv2.sumElems(d_f)[0]
+    s_min = cv2.sumElems(cv2.min(cv2.multiply(d_f, float(LOWPASS_TAPS_N)), d_d))[0] / LOWPASS_TAPS_N
+    return s_f, s_min
 
 
 def cr(image: np.ndarray) -> float:

@@ -27,6 +27,10 @@ optics and the same texture pyramid:
    the processed signal, ``r`` the read noise and ``a = 1 / (full_scale_e x flat)`` (``flat``
    the mean response of the bundle to a uniform target, from its spot size and lattice).
 
+Steps 1 (sampling, blur, motion, up-sampling) run in OpenCV on buffers kept per grid (its
+separable float32 filters are faster here than a compiled loop); the per-pixel tail of steps 2
+and 3 (maps, noise scaling, black level, clip) is one compiled kernel, :func:`_frame_tail`.
+
 What it does not draw: the residual honeycomb ripple and the transmission pattern of
 individual cores, aliasing of tissue detail finer than the core lattice, the raw frame. Raw
 output (``imaging.raw_output``) and ``imaging.core_removal: none`` always use the full model.
@@ -81,8 +85,9 @@ def bundle_maps(imager: Imager) -> np.ndarray:
 
     Built once from the full bundle of the imager's seed (its sparse operators, about a second)
     and kept in the disk cache (:mod:`pcle_cli.sim.disk_cache`), keyed by the seed, the imaging
-    profile section and the code of both imaging modules. Noise-free and per unit photon count:
-    ``field`` is the core-integrated, re-emitted, core-removed, flat-fielded, cropped and binned
+    profile section and the code that builds them (the full model's module, the filters and this
+    function: a change to the rest of the renderer keeps the cache). Noise-free and per unit
+    photon count: ``field`` is the core-integrated, re-emitted, core-removed, flat-fielded, cropped and binned
     image of a uniform target of 1 (no glow); ``glow`` the same of the glow alone per unit mean.
     """
     import hashlib
@@ -96,7 +101,8 @@ def bundle_maps(imager: Imager) -> np.ndarray:
 
     n = imager.out_px
     cfg = imager.cfg
-    code = hashlib.sha256(Path(inspect.getfile(imager_cls)).read_bytes() + Path(__file__).read_bytes()
+    # The maps depend on the full model's code and this function, not on the rest of the renderer.
+    code = hashlib.sha256(Path(inspect.getfile(imager_cls)).read_bytes() + inspect.getsource(bundle_maps).encode()
                           + Path(filters.__file__).read_bytes()).hexdigest()[:16]
     key = cache_key(kind="bundle_maps", code=code, seed=imager.seed,
                     imaging=cfg.model_dump(mode="json", exclude={"bundle_model"}))
@@ -265,11 +271,13 @@ def _frame_tail(img: np.ndarray, io: int, field: np.ndarray, glow: np.ndarray, b
                 out: np.ndarray) -> None:  # pragma: no cover - compiled
     """The per-pixel tail of a frame in one pass: field and glow maps, noise, black level, clip.
 
-    ``img`` is the optical image, its ``n`` x ``n`` window at ``(io, io)`` is the frame's (a
-    C-contiguous buffer, so that the loops vectorise); ``sig = gain img field (+ mean(img) gain glow)``; ``out = clip(sig + sqrt(max(a sig + ar2, 0))
-    bank[o1 + i, o2 + j] - black, 0, 1)``, in float32 as the OpenCV calls it replaces (the scale
-    factors rounded to float32, products in the same order; the mean of ``img`` summed in
-    float64). ``glow`` of size 0 means no glow.
+    ``img`` is the optical image: a C-contiguous buffer (so that the loops vectorise) whose
+    ``n`` x ``n`` window at ``(io, io)`` is the frame's. With ``sig = gain img field`` (plus
+    ``mean(img) gain glow``), ``out = clip(sig + sqrt(max(a sig + ar2, 0)) bank[o1 + i, o2 + j]
+    - black, 0, 1)``, in float32 as the OpenCV calls it replaces (the scale factors rounded to
+    float32, the products in the same order; the mean of ``img`` summed in float64). A ``glow``
+    of size 0 means no glow. Against the OpenCV passes (whose scaleAdd is a fused multiply-add)
+    a pixel differs by at most two float32 units in the last place (tests/test_kernels_frames.py).
     """
     n = out.shape[0]
     gain32 = np.float32(gain)

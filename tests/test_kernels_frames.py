@@ -116,3 +116,26 @@ def test_frame_tail_matches_the_opencv_passes(glow: bool, black: float, offset: 
     assert ref.min() == 0.0 and ref.max() == 1.0  # both clip ends are exercised
     np.testing.assert_allclose(out, ref, rtol=0, atol=2.5e-7)
     assert np.mean(out != ref) < 0.5  # rounding, not a different formula
+
+
+def test_a_lens_at_rest_reuses_the_optical_image_with_the_same_frames() -> None:
+    """The optical image is kept per grid for a repeated pose, distance and speed: the frames
+    are those of a renderer that recomputes everything (the same bytes), on revisits too."""
+    from pcle_cli.profile import ImagingConfig
+    from pcle_cli.sim.imaging import PcleImager
+
+    poses = [(0.69e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0)), (0.69e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0)),
+             (0.69e-3, (1e-4, 2e-4), 0.1, (2e-3, 1e-3)), (0.69e-3, (1e-4, 2e-4), 0.1, (2e-3, 1e-3)),
+             (0.80e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0)), (0.69e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0)),
+             (2.0e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0)), (2.0e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0)),
+             (0.69e-3, (3e-4, 2e-4), 0.1, (0.0, 0.0)), (0.69e-3, (1e-4, 2e-4), 0.1, (0.0, 0.0))]
+    cached = PcleImager(ImagingConfig(), 0)
+    fresh = PcleImager(ImagingConfig(), 0)
+    for i, (d, xy, roll, v) in enumerate(poses):
+        a = cached.render(d, xy, roll, v)
+        for g in fresh._grid._grids.values():  # forget everything kept between frames
+            g["warp_key"] = g["optical_key"] = None
+        fresh._frame_index = i
+        b = fresh.render(d, xy, roll, v)
+        assert np.array_equal(a, b), i
+    assert any(g["optical_key"] is not None for g in cached._grid._grids.values())

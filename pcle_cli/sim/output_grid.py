@@ -193,7 +193,8 @@ class OutputGridRenderer:
             g_c = c_out if f == 1 else (c_out + o + 0.5) / f - 0.5  # grid coordinate of the output centre
             g = {"f": f, "m": m, "o": o, "g_c": g_c, "warp": np.empty((m, m), np.float32),
                  "blur": np.empty((m, m), np.float32), "motion": np.empty((m, m), np.float32),
-                 "up": np.empty((big, big), np.float32) if f > 1 else None, "scratch": {}, "warp_key": None}
+                 "up": np.empty((big, big), np.float32) if f > 1 else None, "scratch": {}, "warp_key": None,
+                 "optical_key": None, "optical_out": None}
             self._grids[key] = g
         return g
 
@@ -214,6 +215,12 @@ class OutputGridRenderer:
         grid_um = self.px_um * f
         level_um = tex.level_px_m(k) * 1e6
         warp_key = (tex, float(xy_m[0]), float(xy_m[1]), float(roll_rad))
+        # A lens at rest (same pose, distance and speed as this grid's last frame): the same image,
+        # still in this grid's buffers (about a sixth of a trial's frames).
+        optical_key = (warp_key, sigma_um, float(speed_m_s[0]), float(speed_m_s[1]))
+        if g["optical_key"] == optical_key:
+            return g["optical_out"]  # type: ignore[return-value]
+        g["optical_key"] = None  # the buffers are about to change
         img = g["warp"]
         if g["warp_key"] != warp_key:
             cx, cy = tex.to_level_px(xy_m, k)
@@ -235,10 +242,12 @@ class OutputGridRenderer:
         if length_px > 0.5:
             ang = math.atan2(float(speed_m_s[1]), float(speed_m_s[0])) - roll_rad
             img = filter_sparse(img, line_kernel(length_px, ang), g["motion"], g["scratch"])  # type: ignore[arg-type]
+        out = (img, 0)
         if f > 1:
             img = cv2.resize(img, (m * f, m * f), dst=g["up"], interpolation=cv2.INTER_LINEAR)
-            return img, int(g["o"])  # type: ignore[call-overload]
-        return img, 0
+            out = (img, int(g["o"]))  # type: ignore[call-overload]
+        g["optical_key"], g["optical_out"] = optical_key, out
+        return out
 
     def _offsets(self, frame_index: int) -> tuple[int, int]:
         block, row = divmod(frame_index, OFFSET_BLOCK_N)

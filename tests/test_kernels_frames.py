@@ -139,3 +139,46 @@ def test_a_lens_at_rest_reuses_the_optical_image_with_the_same_frames() -> None:
         b = fresh.render(d, xy, roll, v)
         assert np.array_equal(a, b), i
     assert any(g["optical_key"] is not None for g in cached._grid._grids.values())
+
+
+def _edge_widths_numpy(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """The vectorised run search that the width kernel replaced (focus/metrics.py at bfb38d2)."""
+    h, w = img.shape
+    d = np.empty((h, w), dtype=img.dtype)
+    np.subtract(img[:, 1:], img[:, :-1], out=d[:, :-1])
+    d[:, -1] = 0
+    d = d.ravel()
+    start = rows.astype(np.int64) * w + cols
+    up = g > 0
+    widths = np.zeros(rows.size, dtype=np.int64)
+    for sign, sel in ((1, up), (-1, ~up)):
+        if not sel.any():
+            continue
+        s = start[sel]
+        breaks = np.flatnonzero(~(d > 0) if sign > 0 else ~(d < 0))
+        k = np.searchsorted(breaks, s, side="left")
+        right = breaks[k] - s
+        k -= 1
+        last = np.where(k >= 0, breaks[np.maximum(k, 0)], -1)
+        widths[sel] = right + s - 1 - last
+    return widths.astype(np.float64)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_edge_width_kernel_matches_the_run_search(dtype: type) -> None:
+    from pcle_cli.focus.metrics import canny_vertical_edges, edge_widths
+
+    rng = np.random.default_rng(11)
+    smooth = cv2.GaussianBlur(rng.random((90, 70)), (0, 0), 1.5).astype(dtype)
+    steps = rng.integers(0, 4, (90, 70)).astype(dtype)  # many flat steps (ties) stop the walks
+    steps[:, :6] = np.arange(6)  # rising runs from the first column,
+    steps[:, -6:] = np.arange(6)[::-1]  # falling ones to the last
+    for img in (smooth, steps, np.cumsum(steps, axis=1)):
+        edges, gx = canny_vertical_edges(img.astype(np.float32))  # Canny takes float32
+        edges |= rng.random(img.shape) < 0.3  # and pixels anywhere, with either sign or none
+        gx = np.where(rng.random(img.shape) < 0.5, gx, rng.integers(-1, 2, img.shape)).astype(np.float32)
+        rows, cols, widths = edge_widths(img, edges, gx)
+        keep = gx[np.nonzero(edges)] != 0
+        assert rows.size == int(keep.sum()) > 500 and widths.dtype == np.float64
+        np.testing.assert_array_equal(widths, _edge_widths_numpy(img, rows, cols, gx[rows, cols]))
+        assert widths.max() >= 5

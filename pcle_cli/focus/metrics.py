@@ -22,6 +22,7 @@ import numpy as np
 from pcle_cli.errors import ImageError
 from pcle_cli.focus.cr import cr
 from pcle_cli.focus.imageio import as_gray_float
+from pcle_cli.jit import kernel
 
 # OpenCV's parallel Canny traces edges within stripes of rows, so its edge map (and so MBM and
 # CPBD) depends on how many threads OpenCV runs: pcle runs it on one thread, and the scores of
@@ -80,42 +81,52 @@ def edge_widths(img: np.ndarray, edges: np.ndarray, gx: np.ndarray) -> tuple[np.
 
     From each edge pixel, walk left and right along the row while the intensity keeps
     strictly rising (falling) in the direction of the gradient's sign; the width is the
-    distance between the two local extrema where the walks stop.
-
-    The walks are not stepped: each is the length of a run of rising (falling) steps, found
-    by a binary search among the positions where the run breaks (a flat or reversed step,
-    or the end of the row), so the cost does not grow with the widths.
+    distance between the two local extrema where the walks stop. A step is the difference
+    of two neighbours in the image's dtype; a flat or reversed step (or a NaN), or the end
+    of the row, stops a walk. The walks run in one compiled kernel (:func:`_walk_widths`).
     """
     rows, cols = np.nonzero(edges)
     g = gx[rows, cols]
     keep = g != 0
     rows, cols, g = rows[keep], cols[keep], g[keep]
-    if rows.size == 0:
-        return rows, cols, np.zeros(0, dtype=np.float64)
-    h, w = img.shape
-    d = np.empty((h, w), dtype=img.dtype)
-    np.subtract(img[:, 1:], img[:, :-1], out=d[:, :-1])
-    d[:, -1] = 0  # column w-1 has no step to its right: it breaks every run
-    d = d.ravel()
-    start = rows.astype(np.int64) * w + cols
-    up = g > 0
-    widths = np.zeros(rows.size, dtype=np.int64)
-    for sign, sel in ((1, up), (-1, ~up)):
-        if not sel.any():
-            continue
-        s = start[sel]
-        # breaks of the run: steps that do not rise (sign 1) / fall (sign -1) strictly
-        breaks = np.flatnonzero(~(d > 0) if sign > 0 else ~(d < 0))
-        # right: steps s, s+1, ... up to the first break at or after s (the row end breaks)
-        k = np.searchsorted(breaks, s, side="left")
-        right = breaks[k] - s
-        # left: steps s-1, s-2, ... down to the last break before s (the previous row's end
-        # breaks; -1 before the first row)
-        k -= 1
-        last = np.where(k >= 0, breaks[np.maximum(k, 0)], -1)
-        left = s - 1 - last
-        widths[sel] = right + left
-    return rows, cols, widths.astype(np.float64)
+    widths = np.zeros(rows.size, dtype=np.float64)
+    if rows.size:
+        _walk_widths(np.ascontiguousarray(img), rows, cols, g > 0, widths)
+    return rows, cols, widths
+
+
+@kernel
+def _walk_widths(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, up: np.ndarray,
+                 widths: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Fill ``widths[q]``: the run of rising (``up[q]``) or falling steps through pixel q.
+
+    Right: the steps ``img[r, j + 1] - img[r, j]`` for j = c, c + 1, ... while they rise
+    (fall) strictly; left: the same for j = c - 1, c - 2, ...; width = right + left.
+    """
+    w = img.shape[1]
+    for q in range(rows.size):
+        row = img[rows[q]]
+        c = cols[q]
+        n = 0
+        if up[q]:
+            j = c
+            while j < w - 1 and row[j + 1] - row[j] > 0:
+                n += 1
+                j += 1
+            j = c - 1
+            while j >= 0 and row[j + 1] - row[j] > 0:
+                n += 1
+                j -= 1
+        else:
+            j = c
+            while j < w - 1 and row[j + 1] - row[j] < 0:
+                n += 1
+                j += 1
+            j = c - 1
+            while j >= 0 and row[j + 1] - row[j] < 0:
+                n += 1
+                j -= 1
+        widths[q] = n
 
 
 # --- the metrics ------------------------------------------------------------------------

@@ -5,9 +5,9 @@
   summation order differs, so CR agrees to 1e-12. uint8/uint16 images keep the OpenCV
   passes (exact); they are checked here too.
 - :func:`pcle_cli.sim.output_grid._frame_tail`: the field/glow maps, noise scaling, black
-  level and clip in float32; the old code used OpenCV's scaleAdd (a fused multiply-add on
-  this machine) and a float64 mean in another order, so pixels agree within two float32
-  units in the last place.
+  level and clip in float32 (the glow's scale from OpenCV's mean, as before); the old code
+  used OpenCV's scaleAdd (a fused multiply-add on this machine), so pixels agree within two
+  float32 units in the last place.
 """
 
 from __future__ import annotations
@@ -111,8 +111,9 @@ def test_frame_tail_matches_the_opencv_passes(glow: bool, black: float, offset: 
     ref = _tail_opencv(np.ascontiguousarray(img), field, glow_map if glow else None, bank[o1:o1 + n, o2:o2 + n],
                        gain, a, ar2, black)
     out = np.empty((n, n), np.float32)
-    _frame_tail(buf, offset, field, glow_map if glow else np.empty((0, 0), np.float32), bank, o1, o2, gain, a,
-                np.float32(ar2), np.float32(black), out)
+    glow_gain = cv2.mean(img)[0] * gain if glow else 0.0
+    _frame_tail(buf, offset, field, glow_map if glow else np.empty((0, 0), np.float32), glow_gain, bank, o1, o2,
+                gain, a, np.float32(ar2), np.float32(black), out)
     assert ref.min() == 0.0 and ref.max() == 1.0  # both clip ends are exercised
     np.testing.assert_allclose(out, ref, rtol=0, atol=2.5e-7)
     assert np.mean(out != ref) < 0.5  # rounding, not a different formula

@@ -269,23 +269,25 @@ class OutputGridRenderer:
         o1, o2 = self._offsets(frame_index)
         n = self.n
         out = np.empty((n, n), np.float32)
-        _frame_tail(img, io, self.field, self._glow_or_empty, self._bank, o1, o2, gain, self.a, self._ar2_f32,
-                    self._black_f32, out)
+        # glow scale: the mean of the optical image (OpenCV's float64 sum, as before the kernel) x gain
+        glow_gain = cv2.mean(img[io:io + n, io:io + n])[0] * gain if self.glow is not None else 0.0
+        _frame_tail(img, io, self.field, self._glow_or_empty, glow_gain, self._bank, o1, o2, gain, self.a,
+                    self._ar2_f32, self._black_f32, out)
         return out
 
 
 @kernel
-def _frame_tail(img: np.ndarray, io: int, field: np.ndarray, glow: np.ndarray, bank: np.ndarray, o1: int, o2: int,
-                gain: float, a: float, ar2: np.float32, black: np.float32,
+def _frame_tail(img: np.ndarray, io: int, field: np.ndarray, glow: np.ndarray, glow_gain: float, bank: np.ndarray,
+                o1: int, o2: int, gain: float, a: float, ar2: np.float32, black: np.float32,
                 out: np.ndarray) -> None:  # pragma: no cover - compiled
     """The per-pixel tail of a frame in one pass: field and glow maps, noise, black level, clip.
 
     ``img`` is the optical image: a C-contiguous buffer (so that the loops vectorise) whose
     ``n`` x ``n`` window at ``(io, io)`` is the frame's. With ``sig = gain img field`` (plus
-    ``mean(img) gain glow``), ``out = clip(sig + sqrt(max(a sig + ar2, 0)) bank[o1 + i, o2 + j]
-    - black, 0, 1)``, in float32 as the OpenCV calls it replaces (the scale factors rounded to
-    float32, the products in the same order; the mean of ``img`` summed in float64). A ``glow``
-    of size 0 means no glow. Against the OpenCV passes (whose scaleAdd is a fused multiply-add)
+    ``glow_gain glow``, ``glow_gain`` the window's mean times ``gain``), ``out = clip(sig +
+    sqrt(max(a sig + ar2, 0)) bank[o1 + i, o2 + j] - black, 0, 1)``, in float32 as the OpenCV
+    calls it replaces (the scale factors rounded to float32, the products in the same order). A
+    ``glow`` of size 0 means no glow. Against the OpenCV passes (whose scaleAdd is a fused multiply-add)
     a pixel differs by at most two float32 units in the last place (tests/test_kernels_frames.py).
     """
     n = out.shape[0]
@@ -293,14 +295,7 @@ def _frame_tail(img: np.ndarray, io: int, field: np.ndarray, glow: np.ndarray, b
     a32 = np.float32(a)
     zero = np.float32(0.0)
     one = np.float32(1.0)
-    alpha = zero
-    if glow.size > 0:
-        col = np.zeros(n)  # per-column partial sums: the inner loop vectorises
-        for i in range(n):
-            r_img = img[io + i, io:io + n]
-            for j in range(n):
-                col[j] += r_img[j]
-        alpha = np.float32(col.sum() / (n * n) * gain)
+    alpha = np.float32(glow_gain)
     for i in range(n):
         r_img = img[io + i, io:io + n]
         r_field = field[i]

@@ -27,6 +27,10 @@ optics and the same texture pyramid:
    the processed signal, ``r`` the read noise and ``a = 1 / (full_scale_e x flat)`` (``flat``
    the mean response of the bundle to a uniform target, from its spot size and lattice).
 
+Steps 1 (sampling, blur, motion, up-sampling) run in OpenCV on buffers kept per grid (its
+separable float32 filters are faster here than a compiled loop); the per-pixel tail of steps 2
+and 3 (maps, noise scaling, black level, clip) is one compiled kernel, :func:`_frame_tail`.
+
 What it does not draw: the residual honeycomb ripple and the transmission pattern of
 individual cores, aliasing of tissue detail finer than the core lattice, the raw frame. Raw
 output (``imaging.raw_output``) and ``imaging.core_removal: none`` always use the full model.
@@ -42,6 +46,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from pcle_cli.jit import kernel
 from pcle_cli.sim.filters import filter_sparse, line_kernel
 
 #: The owning :class:`~pcle_cli.sim.imaging.PcleImager` (not imported: it imports this module).
@@ -80,8 +85,9 @@ def bundle_maps(imager: Imager) -> np.ndarray:
 
     Built once from the full bundle of the imager's seed (its sparse operators, about a second)
     and kept in the disk cache (:mod:`pcle_cli.sim.disk_cache`), keyed by the seed, the imaging
-    profile section and the code of both imaging modules. Noise-free and per unit photon count:
-    ``field`` is the core-integrated, re-emitted, core-removed, flat-fielded, cropped and binned
+    profile section and the code that builds them (the full model's module, the filters and this
+    function: a change to the rest of the renderer keeps the cache). Noise-free and per unit
+    photon count: ``field`` is the core-integrated, re-emitted, core-removed, flat-fielded, cropped and binned
     image of a uniform target of 1 (no glow); ``glow`` the same of the glow alone per unit mean.
     """
     import hashlib
@@ -95,7 +101,8 @@ def bundle_maps(imager: Imager) -> np.ndarray:
 
     n = imager.out_px
     cfg = imager.cfg
-    code = hashlib.sha256(Path(inspect.getfile(imager_cls)).read_bytes() + Path(__file__).read_bytes()
+    # The maps depend on the full model's code and this function, not on the rest of the renderer.
+    code = hashlib.sha256(Path(inspect.getfile(imager_cls)).read_bytes() + inspect.getsource(bundle_maps).encode()
                           + Path(filters.__file__).read_bytes()).hexdigest()[:16]
     key = cache_key(kind="bundle_maps", code=code, seed=imager.seed,
                     imaging=cfg.model_dump(mode="json", exclude={"bundle_model"}))
@@ -141,7 +148,9 @@ class OutputGridRenderer:
         cell_px2 = s * s * math.sqrt(3.0) / 2.0
         flat = spot_sum_px(spot_px) / cell_px2
         self.a = 1.0 / (cfg.full_scale_e * flat)
-        self._ar2 = np.full((n, n), (self.a * cfg.read_noise_e) ** 2, np.float32)
+        self._ar2_f32 = np.float32((self.a * cfg.read_noise_e) ** 2)
+        self._black_f32 = np.float32(cfg.black_level_e / cfg.full_scale_e)
+        self._glow_or_empty = self.glow if self.glow is not None else np.empty((0, 0), np.float32)
         # Pre-filtered bank: white noise at the detector pitch, the removal Gaussian, the bin.
         rng = np.random.default_rng([imager.seed, GRID_BANK_STREAM])
         big = 2 * n * b
@@ -151,8 +160,6 @@ class OutputGridRenderer:
             z = cv2.resize(z, (2 * n, 2 * n), interpolation=cv2.INTER_AREA)
         self._bank = np.ascontiguousarray(z, dtype=np.float32)
         self._offset_block: tuple[int, list[list[int]]] = (-1, [])
-        self._sig = np.empty((n, n), np.float32)
-        self._var = np.empty((n, n), np.float32)
         self._grids: dict[tuple[int, int], dict[str, object]] = {}
 
     # ------------------------------------------------------------------ sampling
@@ -186,12 +193,20 @@ class OutputGridRenderer:
             g_c = c_out if f == 1 else (c_out + o + 0.5) / f - 0.5  # grid coordinate of the output centre
             g = {"f": f, "m": m, "o": o, "g_c": g_c, "warp": np.empty((m, m), np.float32),
                  "blur": np.empty((m, m), np.float32), "motion": np.empty((m, m), np.float32),
-                 "up": np.empty((big, big), np.float32) if f > 1 else None, "scratch": {}, "warp_key": None}
+                 "up": np.empty((big, big), np.float32) if f > 1 else None, "scratch": {}, "warp_key": None,
+                 "optical_key": None, "optical_out": None}
             self._grids[key] = g
         return g
 
     def optical(self, distance_m: float, xy_m: np.ndarray, roll_rad: float, speed_m_s: np.ndarray) -> np.ndarray:
         """The blurred tissue (optics, bundle, motion) on the output grid; a view into reused buffers."""
+        img, o = self._optical(distance_m, xy_m, roll_rad, speed_m_s)
+        n = self.n
+        return img[o:o + n, o:o + n]
+
+    def _optical(self, distance_m: float, xy_m: np.ndarray, roll_rad: float,
+                 speed_m_s: np.ndarray) -> tuple[np.ndarray, int]:
+        """:meth:`optical` as a reused C-contiguous buffer and the offset of the frame's window in it."""
         tex = self.imager.texture
         sigma_um = self.total_sigma_um(distance_m)
         j, k = self._choose(sigma_um)
@@ -200,6 +215,12 @@ class OutputGridRenderer:
         grid_um = self.px_um * f
         level_um = tex.level_px_m(k) * 1e6
         warp_key = (tex, float(xy_m[0]), float(xy_m[1]), float(roll_rad))
+        # A lens at rest (same pose, distance and speed as this grid's last frame): the same image,
+        # still in this grid's buffers (about a sixth of a trial's frames).
+        optical_key = (warp_key, sigma_um, float(speed_m_s[0]), float(speed_m_s[1]))
+        if g["optical_key"] == optical_key:
+            return g["optical_out"]  # type: ignore[return-value]
+        g["optical_key"] = None  # the buffers are about to change
         img = g["warp"]
         if g["warp_key"] != warp_key:
             cx, cy = tex.to_level_px(xy_m, k)
@@ -221,11 +242,12 @@ class OutputGridRenderer:
         if length_px > 0.5:
             ang = math.atan2(float(speed_m_s[1]), float(speed_m_s[0])) - roll_rad
             img = filter_sparse(img, line_kernel(length_px, ang), g["motion"], g["scratch"])  # type: ignore[arg-type]
-        n, o = self.n, int(g["o"])  # type: ignore[call-overload]
+        out = (img, 0)
         if f > 1:
             img = cv2.resize(img, (m * f, m * f), dst=g["up"], interpolation=cv2.INTER_LINEAR)
-            return img[o:o + n, o:o + n]
-        return img
+            out = (img, int(g["o"]))  # type: ignore[call-overload]
+        g["optical_key"], g["optical_out"] = optical_key, out
+        return out
 
     def _offsets(self, frame_index: int) -> tuple[int, int]:
         block, row = divmod(frame_index, OFFSET_BLOCK_N)
@@ -242,22 +264,54 @@ class OutputGridRenderer:
         """One processed frame (a new float32 array in [0, 1])."""
         im = self.imager
         cfg = im.cfg
-        img = self.optical(distance_m, xy_m, roll_rad, speed_m_s)
+        img, io = self._optical(distance_m, xy_m, roll_rad, speed_m_s)
         gain = cfg.photons_peak_e * im.collection(distance_m) / cfg.full_scale_e
-        sig, var = self._sig, self._var
-        cv2.multiply(img, self.field, dst=sig, scale=gain)
-        if self.glow is not None:
-            mean = cv2.mean(img)[0]
-            cv2.scaleAdd(self.glow, mean * gain, sig, dst=sig)
-        # variance (processed units^2) = a * signal + (a * read)^2; then sd x a window of the bank
-        cv2.scaleAdd(sig, self.a, self._ar2, dst=var)
-        np.maximum(var, 0.0, out=var)
-        cv2.sqrt(var, dst=var)
         o1, o2 = self._offsets(frame_index)
         n = self.n
         out = np.empty((n, n), np.float32)
-        cv2.multiply(var, self._bank[o1:o1 + n, o2:o2 + n], dst=out)
-        cv2.add(out, sig, dst=out)
-        if cfg.black_level_e > 0.0:
-            np.subtract(out, np.float32(cfg.black_level_e / cfg.full_scale_e), out=out)
-        return np.clip(out, 0.0, 1.0, out=out)
+        # glow scale: the mean of the optical image (OpenCV's float64 sum, as before the kernel) x gain
+        glow_gain = cv2.mean(img[io:io + n, io:io + n])[0] * gain if self.glow is not None else 0.0
+        _frame_tail(img, io, self.field, self._glow_or_empty, glow_gain, self._bank, o1, o2, gain, self.a,
+                    self._ar2_f32, self._black_f32, out)
+        return out
+
+
+@kernel
+def _frame_tail(img: np.ndarray, io: int, field: np.ndarray, glow: np.ndarray, glow_gain: float, bank: np.ndarray,
+                o1: int, o2: int, gain: float, a: float, ar2: np.float32, black: np.float32,
+                out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The per-pixel tail of a frame in one pass: field and glow maps, noise, black level, clip.
+
+    ``img`` is the optical image: a C-contiguous buffer (so that the loops vectorise) whose
+    ``n`` x ``n`` window at ``(io, io)`` is the frame's. With ``sig = gain img field`` (plus
+    ``glow_gain glow``, ``glow_gain`` the window's mean times ``gain``), ``out = clip(sig +
+    sqrt(max(a sig + ar2, 0)) bank[o1 + i, o2 + j] - black, 0, 1)``, in float32 as the OpenCV
+    calls it replaces (the scale factors rounded to float32, the products in the same order). A
+    ``glow`` of size 0 means no glow. Against the OpenCV passes (whose scaleAdd is a fused multiply-add)
+    a pixel differs by at most two float32 units in the last place (tests/test_kernels_frames.py).
+    """
+    n = out.shape[0]
+    gain32 = np.float32(gain)
+    a32 = np.float32(a)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    alpha = np.float32(glow_gain)
+    for i in range(n):
+        r_img = img[io + i, io:io + n]
+        r_field = field[i]
+        r_bank = bank[o1 + i, o2:o2 + n]
+        r_out = out[i]
+        if glow.size > 0:
+            r_glow = glow[i]
+            for j in range(n):
+                r_out[j] = r_glow[j] * alpha + gain32 * r_img[j] * r_field[j]
+        else:
+            for j in range(n):
+                r_out[j] = gain32 * r_img[j] * r_field[j]
+        for j in range(n):
+            s = r_out[j]
+            v = s * a32 + ar2
+            v = v if v > zero else zero
+            x = np.sqrt(v) * r_bank[j] + s - black
+            x = x if x > zero else zero
+            r_out[j] = x if x < one else one

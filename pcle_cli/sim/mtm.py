@@ -8,10 +8,16 @@ origin at the outer-yaw/shoulder axis), rows of twists ordered ``[v; w]``.
 Driving it: the default velocity motors are disabled, so the arm moves only under torques.
 :meth:`apply_torque` (for example ``J^T W + gravity_torque()``) and, for the simulated hand,
 :meth:`apply_hand_force` send their command at once and hold it. PyBullet clears joint
-torques and external forces after every ``stepSimulation``, so the world calls
-:meth:`pre_step` right before each physics step: it re-sends the held commands unless they
-were already sent since the previous step (a zero-order hold between control ticks, never
-a doubled force).
+torques after every ``stepSimulation``, so the world calls :meth:`pre_step` right before
+each physics step: it re-sends the held commands unless they were already sent since the
+previous step (a zero-order hold between control ticks, never a doubled force).
+
+The hand's push on the handle enters as the joint torques it exerts, ``J_v(q)^T f`` (the
+handle's linear Jacobian at the joint state when the force is given), added to the motor
+torques: one ``setJointMotorControlArray`` per physics step. Until issue 15's fourth round it
+was a PyBullet external force at the link frame of each step (``getLinkState`` +
+``applyExternalForce`` at 600 Hz); the two agree except that the lever arm is now held over
+the control period, as the force itself is (about 1e-3 relative at the hand's speeds).
 """
 
 from __future__ import annotations
@@ -35,7 +41,6 @@ MTM_HOME_Q = np.zeros(len(MTM_DH))
 #: Below this magnitude a handful of values and their sum are surely finite.
 _HUGE = 1e300
 _TORQUE_CONTROL = p.TORQUE_CONTROL
-_WORLD_FRAME = p.WORLD_FRAME
 
 
 class VirtualMTM:
@@ -105,6 +110,8 @@ class VirtualMTM:
         self._tau_list = [0.0] * self.n  # the held torque command, N m
         self._f_list = [0.0, 0.0, 0.0]  # the held hand force, N, MTM base frame
         self._f_nonzero = False
+        self._hand_tau = [0.0] * self.n  # the held hand force as joint torques J_v^T f, N m
+        self._sum_list = [0.0] * self.n  # motor + hand torques: what one physics step is given
         self._tau_sent = False
         self._f_sent = False
         self.reset(MTM_HOME_Q if q0 is None else q0)
@@ -270,68 +277,65 @@ class VirtualMTM:
             if not np.isfinite(tv.sum()):
                 tv = np.zeros(self.n)
             self._tau_list = np.clip(tv, -self._effort, self._effort).tolist()
-        self._send_torque()  # and re-sent before every physics step until the next command
+        self._sum_list = [a + b for a, b in zip(self._tau_list, self._hand_tau)]
+        self._send(self._tau_list)  # and re-sent before every physics step until the next command
+        self._tau_sent = True
 
     def apply_hand_force(self, f_base: ArrayLike) -> None:
         """Push on the handle with the force ``f_base`` (3,), N, MTM base frame, and hold it.
 
-        Call it at most once per physics step: like PyBullet's external forces, two calls
-        before one step add up.
+        Applied as the joint torques ``J_v^T f`` at the present joint state (module doc). Call
+        it at most once per physics step: like PyBullet's torques, two calls before one step add up.
         """
         f = np.asarray(f_base, dtype=float).reshape(3).tolist()
         if not (math.isfinite(sum(f)) and -_HUGE < min(f) and max(f) < _HUGE) and not np.isfinite(np.sum(f)):
             f = [0.0, 0.0, 0.0]
-        self._f_list = f
-        self._f_nonzero = f != [0.0, 0.0, 0.0]
-        self._send_force()
+        self._hold_force(f)
+        if self._f_nonzero:
+            self._send(self._hand_tau)
+        self._f_sent = True
 
     def apply_commands(self, f_base: list[float], tau: list[float]) -> None:
-        """:meth:`apply_hand_force` then :meth:`apply_torque` for commands already checked.
+        """:meth:`apply_hand_force` and :meth:`apply_torque` for commands already checked, in one send.
 
         For the haptic kernel (``pcle_cli.trial.devices_kernels``), which gives a finite hand
         force (3,) and a finite torque (n,) clipped to the efforts, as floats; both are held
         as given (the lists are kept: do not modify them).
         """
-        self._f_list = f_base
-        self._f_nonzero = f_base != [0.0, 0.0, 0.0]
-        self._send_force()
+        self._hold_force(f_base)
         self._tau_list = tau
-        self._send_torque()
+        self._sum_list = [a + b for a, b in zip(tau, self._hand_tau)]
+        self._send(self._sum_list)
+        self._tau_sent = self._f_sent = True
+
+    def _hold_force(self, f: list[float]) -> None:
+        """Keep the hand force ``f`` (3 floats) and its joint torques ``J_v^T f`` at the present state."""
+        self._f_list = f
+        self._f_nonzero = f != [0.0, 0.0, 0.0]
+        if self._f_nonzero:
+            n = self.n
+            jv = self._kinematics(self._read())[self._jv][: 3 * n].tolist()  # rows v_x, v_y, v_z of J
+            fx, fy, fz = f
+            self._hand_tau = [jv[j] * fx + jv[n + j] * fy + jv[2 * n + j] * fz for j in range(n)]
+        else:
+            self._hand_tau = self._zeros
+        self._sum_list = [a + b for a, b in zip(self._tau_list, self._hand_tau)]
 
     def pre_step(self) -> None:
         """Re-send the held commands before a physics step (see the module doc).
 
-        PyBullet adds up joint torques and external forces given before one step, so each
-        is re-sent only when :meth:`apply_torque` (:meth:`apply_hand_force`) was not called
-        since the last ``pre_step``.
+        PyBullet adds up joint torques given before one step, so each part (motor torques,
+        hand torques) is re-sent only when :meth:`apply_torque` (:meth:`apply_hand_force`) was
+        not called since the last ``pre_step``; both in one call when neither was.
         """
-        if self._tau_sent:
-            self._tau_sent = False
-        else:
-            p.setJointMotorControlArray(self.body, self.joints, _TORQUE_CONTROL, forces=self._tau_list,
+        if not (self._tau_sent or self._f_sent):
+            p.setJointMotorControlArray(self.body, self.joints, _TORQUE_CONTROL, forces=self._sum_list,
                                         physicsClientId=self.client)
-        if self._f_sent:
-            self._f_sent = False
-        elif self._f_nonzero:
-            body, link, client = self.body, self.tip_link, self.client
-            pos = p.getLinkState(body, link, physicsClientId=client)[4]  # see _send_force
-            p.applyExternalForce(body, link, self._f_list, pos, _WORLD_FRAME, physicsClientId=client)
+        elif not self._tau_sent:
+            self._send(self._tau_list)
+        elif not self._f_sent and self._f_nonzero:
+            self._send(self._hand_tau)
+        self._tau_sent = self._f_sent = False
 
-    def _send_torque(self) -> None:
-        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=self._tau_list,
-                                    physicsClientId=self.client)
-        self._tau_sent = True
-
-    def _send_force(self) -> None:
-        if self._f_nonzero:
-            # The point of application is PyBullet's own link frame as the last step left it
-            # (the tip link's origin, also its centre of mass; reported in single precision,
-            # ~0.1 um off, a lever of no consequence). The arm's own forward kinematics at the
-            # joint state read after that step is a step ahead of it (~1 um at the hand's
-            # speeds), so it cannot stand in, and the re-sends between control ticks have no
-            # read of their own. The MTM base is only translated in the world, so base-frame
-            # vectors are world vectors.
-            pos = p.getLinkState(self.body, self.tip_link, physicsClientId=self.client)[4]
-            p.applyExternalForce(self.body, self.tip_link, self._f_list, pos, p.WORLD_FRAME,
-                                 physicsClientId=self.client)
-        self._f_sent = True
+    def _send(self, tau: list[float]) -> None:
+        p.setJointMotorControlArray(self.body, self.joints, _TORQUE_CONTROL, forces=tau, physicsClientId=self.client)

@@ -106,7 +106,8 @@ def _reference_solve(qp: VelocityQP, J: np.ndarray, xd: np.ndarray, q: np.ndarra
     return None if qd is None else np.clip(qd, lb, ub)
 
 
-def test_solution_bitwise_equal_to_the_straightforward_formulation(qp: VelocityQP) -> None:
+def test_solution_equal_to_the_straightforward_formulation(qp: VelocityQP) -> None:
+    """The compiled solve equals fresh matrices through qpsolvers' DAQP within rounding (1e-12 of the limits)."""
     rng = np.random.default_rng(11)
     for k in range(300):
         J = sher_like_jacobian(tilt_rad=float(rng.uniform(-0.4, 0.4)))
@@ -118,7 +119,7 @@ def test_solution_bitwise_equal_to_the_straightforward_formulation(qp: VelocityQ
         sol = qp.solve(J, xd, q, weights=w)
         want = _reference_solve(qp, J, xd, q, w)
         assert sol.found and want is not None
-        assert sol.qd.tobytes() == want.tobytes()
+        assert np.allclose(sol.qd, want, rtol=0.0, atol=1e-12 * VU)
 
 
 def test_box_bounds_lists_equal_bounds(qp: VelocityQP) -> None:
@@ -132,7 +133,7 @@ def test_box_bounds_lists_equal_bounds(qp: VelocityQP) -> None:
 
 def test_direct_daqp_and_qpsolvers_backends_agree_bit_for_bit() -> None:
     """DAQP called directly gets the arrays qpsolvers would pass it: the same solution bytes."""
-    direct = VelocityQP(QL, QU, -VU, VU, 0.005)
+    direct = VelocityQP(QL, QU, -VU, VU, 0.005, backend="daqp")
     via = VelocityQP(QL, QU, -VU, VU, 0.005, backend="qpsolvers")
     assert direct.backend == "daqp" and via.backend == "qpsolvers"
     rng = np.random.default_rng(21)
@@ -148,8 +149,8 @@ def test_direct_daqp_and_qpsolvers_backends_agree_bit_for_bit() -> None:
         VelocityQP(QL, QU, -VU, VU, 0.005, backend="osqp")
 
 
-def test_kept_normal_matrix_gives_fresh_solutions() -> None:
-    """J^T J + lambda I is kept while J repeats; every solution equals a fresh solver's, bit for bit."""
+def test_kept_buffers_give_fresh_solutions() -> None:
+    """The buffers are refilled every solve; every solution equals a fresh solver's, bit for bit."""
     limits = ((-0.02, -0.02, -0.04, -0.5, -3.1416), (0.02, 0.02, 0.02, 0.5, 3.1416),
               (-0.005, -0.005, -0.005, -0.5, -1.0), (0.005, 0.005, 0.005, 0.5, 1.0), 0.005)
     kept = VelocityQP(*limits)

@@ -7,10 +7,13 @@
 
 The two constraints are merged into one box ``max(qd_L, (q_L - q)/dt) <= qd <=
 min(qd_U, (q_U - q)/dt)``; a small damping ``lambda`` keeps the Hessian positive definite
-near singular configurations. Solved by DAQP, called directly (``daqp.solve`` with the arrays
-qpsolvers would hand it: the same solution, a quarter of the cost); qpsolvers is the fallback
-backend (``backend="qpsolvers"``, or when the ``daqp`` module cannot be used) and is imported
-only then. :meth:`VelocityQP.solve` never raises: non-finite input, an empty box (a joint beyond its range by more than one
+near singular configurations. One compiled kernel (:mod:`pcle_cli.control.qp_kernels`) checks
+the inputs, assembles the problem in buffers fixed at setup and solves it with DAQP's dual
+active-set algorithm specialised to simple bounds (the default ``backend="box"``, the same
+solution as DAQP within rounding); when that solver gives up, and with ``backend="daqp"``,
+DAQP itself is called directly (``daqp.solve`` with the arrays qpsolvers would hand it);
+qpsolvers is the last fallback (``backend="qpsolvers"``, or when the ``daqp`` module cannot be
+used) and is imported only then. :meth:`VelocityQP.solve` never raises: non-finite input, an empty box (a joint beyond its range by more than one
 period of its speed limit) or a backend failure give ``found=False``, zero velocity and a
 status string, in the spirit of qpsolvers' own ``Solution`` and exception hierarchy.
 """
@@ -26,20 +29,27 @@ from ctypes import c_int
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pcle_cli.control.floats import clip as _clip
+from pcle_cli.control import qp_kernels as _k
 
 try:
     import daqp as _daqp
 except ImportError:  # pragma: no cover - daqp is a dependency; qpsolvers then picks a backend
     _daqp = None
 
-#: QP backends: DAQP called directly, or DAQP through qpsolvers (the fallback).
-BACKENDS: tuple[str, ...] = ("daqp", "qpsolvers")
+#: QP backends: the compiled box solver (DAQP's algorithm for simple bounds; DAQP when it gives
+#: up), DAQP called directly, or DAQP through qpsolvers (the fallback).
+BACKENDS: tuple[str, ...] = ("box", "daqp", "qpsolvers")
 
 Array = NDArray[np.float64]
 
 #: Tolerance (in joint units) on the box when the returned velocity is checked.
 _BOX_TOL = 1e-9
+#: The box solver's tolerances: DAQP's defaults (a bound violated by at most ``_PRIMAL_TOL`` is
+#: left inactive, as DAQP does), and its iteration limit before DAQP is asked instead.
+_PRIMAL_TOL = 1e-6
+_DUAL_TOL = 1e-12
+_MAX_ITER = 50
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -71,7 +81,7 @@ class VelocityQP:
         qd_upper: ArrayLike,
         dt_s: float,
         damping: float = 1e-6,
-        backend: str = "daqp",
+        backend: str = "box",
     ) -> None:
         self.q_lower = np.asarray(q_lower, dtype=float).ravel().copy()
         self.q_upper = np.asarray(q_upper, dtype=float).ravel().copy()
@@ -89,8 +99,9 @@ class VelocityQP:
             raise ValueError(f"VelocityQP: damping must be positive, got {damping}")
         if backend not in BACKENDS:
             raise ValueError(f"VelocityQP: backend must be one of {BACKENDS}, got {backend!r}")
-        #: ``"daqp"`` (direct) or ``"qpsolvers"``; a direct call that cannot be made switches to qpsolvers.
-        self.backend = backend if _daqp is not None else "qpsolvers"
+        #: ``"box"`` (compiled), ``"daqp"`` (direct) or ``"qpsolvers"``; a direct DAQP call that cannot
+        #: be made switches to qpsolvers.
+        self.backend = backend if _daqp is not None or backend == "box" else "qpsolvers"
         self.n = n
         self.dt_s = float(dt_s)
         self.damping = float(damping)
@@ -101,14 +112,15 @@ class VelocityQP:
         self._qd_lower_l = self.qd_lower.tolist()
         self._qd_upper_l = self.qd_upper.tolist()
         # The problem's buffers, refilled in place by solve(); DAQP wants C-contiguous float64.
-        self._Jw: Array | None = None
+        self._lim = np.ascontiguousarray(np.stack([self.q_lower, self.q_upper, self.qd_lower, self.qd_upper]))
         self._P = np.empty((n, n))
         self._c = np.empty(n)
+        self._box = np.empty((2, n))  # the merged (lb, ub) of this tick
+        self._qd = np.empty(n)  # the box solver's solution (copied out)
+        self._ones = np.ones(1)  # the kernel's weights argument when there are none (not read)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         self._problem = None  # the qpsolvers Problem over the same buffers (built on first use)
-        #: The bytes of the unweighted J that ``_P`` (and ``_Jw``) hold, or ``None``.
-        self._P_key: bytes | None = None
         # DAQP's form: no general constraints, n simple bounds (what qpsolvers passes for lb/ub only)
         self._A0 = np.zeros((0, n))
         self._sense = np.zeros(n, dtype=c_int)
@@ -151,88 +163,76 @@ class VelocityQP:
 
         Notes
         -----
-        The problem (``P``, ``c``, ``lb``, ``ub``) lives in buffers allocated once and
-        wrapped in one :class:`qpsolvers.Problem`; each call refills them in place and
-        hands the problem to :func:`qpsolvers.solve_problem` (DAQP), whose ``Solution``
-        says whether it was ``found``. The values are those of building the matrices
-        afresh (same operations, same order).
+        One compiled kernel (:func:`pcle_cli.control.qp_kernels.assemble_and_solve`) checks
+        the inputs, fills the buffers ``P``, ``c`` and the box allocated once, and -- with the
+        ``box`` backend -- solves the problem with its dual active-set box solver; DAQP
+        (direct, or through qpsolvers) solves the same buffers with the other backends, and
+        whenever the box solver gives up.
         """
         t0 = time.perf_counter()
         n = self.n
         try:
-            Jm = np.asarray(J, dtype=float)
-            x = np.asarray(xd_des, dtype=float).ravel()
-            qv = np.asarray(q, dtype=float).ravel()
+            Jm = J if type(J) is np.ndarray and J.dtype is _F64 else np.asarray(J, dtype=float)
+            x = xd_des if type(xd_des) is np.ndarray and xd_des.dtype is _F64 else np.asarray(xd_des, dtype=float)
+            qv = q if type(q) is np.ndarray and q.dtype is _F64 else np.asarray(q, dtype=float)
             w = None if weights is None else np.asarray(weights, dtype=float).ravel()
         except (TypeError, ValueError) as exc:
             return self._fail(f"bad input: {exc}", t0)
+        if x.ndim != 1:
+            x = x.ravel()
+        if qv.ndim != 1:
+            qv = qv.ravel()
         if (Jm.ndim != 2 or Jm.shape[1] != n or x.size != Jm.shape[0] or qv.size != n
                 or (w is not None and w.size != x.size)):
             w_shape = (x.size,) if w is None else w.shape
             return self._fail(
                 f"bad input: shapes J {Jm.shape}, xd {x.shape}, q {qv.shape}, weights {w_shape} for n={n}", t0
             )
-        q_l = qv.tolist()
-        # One reduction instead of four: any inf/nan makes the sum non-finite.
-        total = float(Jm.sum()) + float(x.sum()) + sum(q_l)
-        if w is not None:
-            total += float(w.sum())
-        if not math.isfinite(total):
+        box = self._box
+        code = _k.assemble_and_solve(Jm, x, qv, self._ones if w is None else w, w is not None, self._lim,
+                                     self.dt_s, self.damping, self._P, self._c, box, self._qd,
+                                     self.backend == "box", _PRIMAL_TOL, _DUAL_TOL, _MAX_ITER, _BOX_TOL)
+        if code == _k.OK:
+            return QPSolution(True, self._qd.copy(), "optimal", time.perf_counter() - t0)
+        if code == _k.NONFINITE_INPUT:
             return self._fail("non-finite input", t0)
-        if w is not None and (w < 0).any():
+        if code == _k.NEGATIVE_WEIGHT:
             return self._fail("bad input: negative task weight", t0)
-        lb, ub = self._bounds_lists(q_l)
-        for j in range(n):
-            if lb[j] > ub[j]:
-                bad = max(range(n), key=lambda i: lb[i] - ub[i])
-                return self._fail(f"infeasible: joint {bad} outside its range (q={q_l[bad]:.6g})", t0)
-        m = x.size
-        if self._Jw is None or self._Jw.shape[0] != m:
-            self._Jw = np.empty((m, n))
-            self._P_key = None
-        Jw = self._Jw
-        P, c = self._P, self._c
-        if w is None:
-            key = Jm.tobytes()
-            if key != self._P_key:  # J (and so J^T J + lambda I) changes only with the tilt
-                np.copyto(Jw, Jm)  # W = I: J * 1.0 is J (a separate buffer keeps J^T J a plain GEMM)
-                np.matmul(Jm.T, Jw, out=P)
-                P += self._damp_eye
-                self._P_key = key
-        else:
-            self._P_key = None
-            np.multiply(Jm, (w * w)[:, None], out=Jw)
-            np.matmul(Jm.T, Jw, out=P)
-            P += self._damp_eye
-        np.matmul(Jw.T, x, out=c)
-        np.negative(c, out=c)
-        self._lb[:] = lb
-        self._ub[:] = ub
-        x = None
-        if self.backend == "daqp":
+        if code == _k.EMPTY_BOX:
+            lb, ub = box[0].tolist(), box[1].tolist()
+            bad = max(range(n), key=lambda i: lb[i] - ub[i])
+            return self._fail(f"infeasible: joint {bad} outside its range (q={qv.tolist()[bad]:.6g})", t0)
+        if code == _k.OUTSIDE_BOX:
+            return self._fail("solver returned a velocity outside the box", t0)
+        if code == _k.NONFINITE_SOLUTION:
+            return self._fail("solver returned a non-finite solution", t0)
+        # ASSEMBLED (a DAQP backend) or NOT_CONVERGED (the box solver gave up): DAQP solves the buffers.
+        self._lb[:] = box[0]
+        self._ub[:] = box[1]
+        sol = None
+        if self.backend in ("box", "daqp") and _daqp is not None:
             try:
-                x, _, exitflag, _ = _daqp.solve(P, c, self._A0, self._ub, self._lb, self._sense)
+                sol, _, exitflag, _ = _daqp.solve(self._P, self._c, self._A0, self._ub, self._lb, self._sense)
             except (TypeError, AttributeError):  # an incompatible daqp module: qpsolvers from now on
                 self.backend = "qpsolvers"
             except (ValueError, ArithmeticError) as exc:
                 return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0)
             else:
-                if exitflag <= 0 or x is None:
+                if exitflag <= 0 or sol is None:
                     return self._fail("solver found no solution", t0)
-        if self.backend == "qpsolvers":
-            x = self._solve_qpsolvers()
-            if isinstance(x, str):
-                return self._fail(x, t0)
-        qd = np.asarray(x, dtype=float).ravel()
+        if sol is None:
+            sol = self._solve_qpsolvers()
+            if isinstance(sol, str):
+                return self._fail(sol, t0)
+        qd = np.asarray(sol, dtype=float).ravel()
         if qd.size != n:
             return self._fail("solver returned a non-finite solution", t0)
-        qd_l = qd.tolist()
-        if not math.isfinite(sum(qd_l)):
+        qd = qd.copy()
+        code = _k.check_and_clip(qd, box, _BOX_TOL)
+        if code == _k.NONFINITE_SOLUTION:
             return self._fail("solver returned a non-finite solution", t0)
-        for v, lo, hi in zip(qd_l, lb, ub):
-            if v < lo - _BOX_TOL or v > hi + _BOX_TOL:
-                return self._fail("solver returned a velocity outside the box", t0)
-        qd = np.array([_clip(v, lo, hi) for v, lo, hi in zip(qd_l, lb, ub)])
+        if code == _k.OUTSIDE_BOX:
+            return self._fail("solver returned a velocity outside the box", t0)
         return QPSolution(True, qd, "optimal", time.perf_counter() - t0)
 
     def _solve_qpsolvers(self) -> Array | str:

@@ -1,0 +1,100 @@
+"""The compiled kernels of the control tick (k-control): QP, safety monitor, hybrid law, against the reference code."""
+
+from __future__ import annotations
+
+from ctypes import c_int
+
+import numpy as np
+import pytest
+
+from pcle_cli.control import qp_kernels
+from pcle_cli.control.qp import VelocityQP, sher_like_jacobian
+
+daqp = pytest.importorskip("daqp")
+
+QL = np.array([-0.02, -0.02, -0.04, -0.5, -3.1416])
+QU = np.array([0.02, 0.02, 0.02, 0.5, 3.1416])
+VU = np.array([0.005, 0.005, 0.005, 0.5, 1.0])
+DT = 0.005
+
+
+def _daqp(P: np.ndarray, c: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    n = c.size
+    x, _, flag, _ = daqp.solve(P, c, np.zeros((0, n)), ub.copy(), lb.copy(), np.zeros(n, dtype=c_int))
+    assert flag > 0
+    return np.asarray(x)
+
+
+def test_box_qp_equals_daqp_on_random_problems_with_active_bounds() -> None:
+    """The box solver and DAQP give the same solution to 1e-12 (scaled) on random SPD problems."""
+    rng = np.random.default_rng(2026)
+    n_active = 0
+    for k in range(3000):
+        n = int(rng.integers(1, 7))
+        A = rng.normal(size=(n + 2, n)) * rng.uniform(0.01, 10.0, n)
+        P = A.T @ A + 1e-6 * np.eye(n)
+        c = rng.normal(size=n) * rng.uniform(0.1, 10.0)
+        lb = -rng.uniform(0.0, 2.0, n)
+        ub = rng.uniform(0.0, 2.0, n)
+        if k % 4 == 0:
+            lb[rng.integers(n)] = 0.0  # a zero bound, as at a joint limit
+        if k % 7 == 0:  # a box pinned on one side, and a degenerate (equal) one
+            j = int(rng.integers(n))
+            lb[j] = ub[j]
+        x = np.empty(n)
+        it = qp_kernels.box_qp(P, c, lb, ub, x, 1e-6, 1e-12, 50)
+        assert it > 0, k
+        want = _daqp(P, c, lb, ub)
+        scale = 1.0 + np.abs(want).max()
+        assert np.allclose(np.clip(x, lb, ub), np.clip(want, lb, ub), rtol=0.0, atol=1e-12 * scale * np.linalg.cond(P) ** 0.5 + 1e-12), k
+        n_active += int(np.any(np.isclose(want, lb) | np.isclose(want, ub)))
+    assert n_active > 1000  # most problems have active bounds
+
+
+def test_box_qp_leaves_small_violations_inactive_as_daqp() -> None:
+    """A bound violated by less than DAQP's primal tolerance stays inactive in both solvers."""
+    P = np.eye(2) * 2.0
+    for d, active in ((0.99e-6, False), (1.01e-6, True)):
+        c = -2.0 * np.array([1.0 + d, -0.5])
+        lb, ub = -np.ones(2), np.ones(2)
+        x = np.empty(2)
+        assert qp_kernels.box_qp(P, c, lb, ub, x, 1e-6, 1e-12, 50) > 0
+        want = _daqp(P, c, lb, ub)
+        assert np.allclose(x, want, rtol=0.0, atol=1e-15)
+        assert (x[0] == 1.0) == active
+
+
+def test_box_qp_gives_up_on_a_non_positive_definite_matrix() -> None:
+    x = np.empty(2)
+    assert qp_kernels.box_qp(-np.eye(2), np.ones(2), -np.ones(2), np.ones(2), x, 1e-6, 1e-12, 50) == -1
+
+
+def test_box_backend_equals_daqp_backend_on_sher_problems() -> None:
+    """The velocity QP with the compiled solver equals DAQP on the SHER's Jacobian, limits active or not."""
+    box = VelocityQP(QL, QU, -VU, VU, DT)
+    direct = VelocityQP(QL, QU, -VU, VU, DT, backend="daqp")
+    assert box.backend == "box" and direct.backend == "daqp"
+    rng = np.random.default_rng(99)
+    clipped = 0
+    for k in range(2000):
+        J = sher_like_jacobian(tilt_rad=float(rng.uniform(-0.4, 0.4)))
+        q = rng.uniform(QL, QU)
+        if k % 3 == 0:
+            q[rng.integers(5)] = QU[0] - rng.uniform(0, 1e-5)
+        xd = rng.normal(scale=[3e-3, 3e-3, 3e-3, 0.2, 0.2, 0.2]) * (10.0 if k % 2 else 1.0)
+        w = None if k % 5 else rng.uniform(0.5, 2.0, 6)
+        a, b = box.solve(J, xd, q, w), direct.solve(J, xd, q, w)
+        assert a.found == b.found and a.status == b.status, k
+        assert np.allclose(a.qd, b.qd, rtol=0.0, atol=1e-12 * VU), (k, a.qd - b.qd)
+        lb, ub = box.bounds(q)
+        clipped += int(np.any((a.qd == lb) | (a.qd == ub)))
+    assert clipped > 500
+
+
+def test_qp_solution_is_a_fresh_array() -> None:
+    qp = VelocityQP(QL, QU, -VU, VU, DT)
+    J = sher_like_jacobian()
+    a = qp.solve(J, np.full(6, 1e-3), np.zeros(5))
+    keep = a.qd.copy()
+    qp.solve(J, np.full(6, -1e-3), np.zeros(5))
+    assert np.array_equal(a.qd, keep)

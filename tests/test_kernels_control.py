@@ -98,3 +98,90 @@ def test_qp_solution_is_a_fresh_array() -> None:
     keep = a.qd.copy()
     qp.solve(J, np.full(6, -1e-3), np.zeros(5))
     assert np.array_equal(a.qd, keep)
+
+
+# --------------------------------------------------------------------------- safety monitor
+
+from pcle_cli.control.safety import SafetyLimits, SafetyMonitor  # noqa: E402
+from pcle_cli.frameworks.base import Observation  # noqa: E402
+from pcle_cli.profile import SafetyConfig  # noqa: E402
+
+LIMITS = SafetyLimits(QL, QU, VU, 0.07, 3e-6)
+_BAD = np.array([np.nan, np.inf, -np.inf, 1e300, 0.5, -0.5])
+
+
+def _monitor_pair(lateral: str, **cfg):
+    out = []
+    for use in (True, False):
+        events: list = []
+        m = SafetyMonitor(SafetyConfig(**cfg), LIMITS, DT, 1 / 60, lateral=lateral, image_guards=True,
+                          on_event=lambda t, kind, _e=events, **d: _e.append((t, kind, d)))
+        m.use_kernels = use
+        m.enable(0.0)
+        out.append((m, events))
+    return out
+
+
+def _observation(rng: np.random.Generator, k: int, p_bad: float, q_prev: np.ndarray, with_tip_force: bool) -> Observation:
+    def vec(n: int, scale: float = 0.01) -> np.ndarray:
+        v = rng.uniform(-scale, scale, n)
+        mask = rng.random(n) < p_bad
+        v[mask] = rng.choice(_BAD, int(mask.sum()))
+        return v
+
+    t = k * DT
+    stale = float(rng.choice([0.0, 0.0, 0.0, 0.01, 0.04, 0.15, 0.3]))
+    q = q_prev + (vec(5, 2e-6) if rng.random() < 0.99 else vec(5, 1e-3))  # mostly tracking, rarely a jump
+    frames = [np.linspace(0, 1, 64, dtype=np.float32).reshape(8, 8), np.zeros((8, 8), np.float32),
+              np.ones((8, 8), np.float32), np.full((8, 8), np.nan, np.float32)]
+    mtm_p = None if rng.random() < 0.05 else vec(3, 0.002)
+    return Observation(t_s=t, q=q, qd=vec(5), tip_p=vec(3), tip_R=np.diag([1.0, -1.0, -1.0]) if k % 2 else np.eye(3),
+                       wrench_ee=vec(6), wrench_t_s=t - stale * 0.2, mtm_p=mtm_p, mtm_R=np.eye(3),
+                       mtm_v=vec(3), mtm_t_s=t - stale * 0.2 - (DT if k % 3 == 0 else 0.0), pedal=bool(k % 11 == 0),
+                       frame=frames[int(rng.choice(4, p=[0.8, 0.07, 0.07, 0.06]))], frame_t_s=t - stale,
+                       frame_index=k // 3, frame_cr=0.3,
+                       tip_force_n=(vec(3, 0.01) if with_tip_force else None))
+
+
+@pytest.mark.parametrize("lateral", ["teleop", "admittance", "hand"])
+def test_monitor_kernels_equal_the_python_reference(lateral: str) -> None:
+    """Same observations through the kernel path and the Python path: same events, states, outputs (1e-15)."""
+    for seed in range(30):
+        rng = np.random.default_rng([seed, 17])
+        (mk, ek), (mp, ep) = _monitor_pair(lateral, tip_force_limit_mn=7.5)
+        p_bad = float(rng.choice([0.0, 0.0, 0.02, 0.1]))
+        q = np.zeros(5)
+        for k in range(120):
+            o = _observation(rng, k, p_bad, q, with_tip_force=seed % 3 == 0)
+            xd = rng.normal(scale=1e-3, size=6)
+            if rng.random() < p_bad:
+                xd[rng.integers(6)] = np.nan
+            mode = str(rng.choice(["gradient", "explore", "operator"]))
+            qd = rng.normal(scale=3e-3, size=5)
+            found = bool(rng.random() > p_bad)
+            res = []
+            for m in (mk, mp):
+                seen = m.pre_step(o)
+                v = m.command(o, None if seen is None else xd, mode)
+                w = m.joint_velocity(o, qd, found, "test")
+                res.append((seen is None, None if seen is None else seen.pedal, v, w, m.joint_target(), m.state,
+                            m.causes, m.responses))
+            a, b = res
+            assert a[0] == b[0] and a[1] == b[1] and a[5:] == b[5:], (seed, k)
+            for x, y in zip(a[2:5], b[2:5]):
+                assert (x is None) == (y is None)
+                if x is not None:
+                    assert np.allclose(x, y, rtol=1e-15, atol=1e-18), (seed, k)
+            if a[4] is not None:
+                q = a[4].copy()
+        assert ek == ep, seed
+
+
+def test_monitor_kernel_path_is_taken() -> None:
+    """The usual observation goes through the kernels (no silent fall-back to Python)."""
+    (mk, _), _ = _monitor_pair("teleop")
+    calls = []
+    mk._pre_step_python = lambda *a, **k: calls.append(a)  # type: ignore[method-assign]
+    rng = np.random.default_rng(0)
+    assert mk.pre_step(_observation(rng, 1, 0.0, np.zeros(5), False)) is not None
+    assert not calls

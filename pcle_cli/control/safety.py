@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pcle_cli.control import safety_kernels as _sk
 from pcle_cli.control.floats import clip as _clip
 from pcle_cli.control.observation import Observation
 from pcle_cli.profile import SafetyConfig
@@ -74,6 +75,11 @@ EventSink = Callable[..., None]
 _HOLD_BLOCKERS = frozenset({"frame-stale", "mtm-stale", "force-stale", "mtm-jump", "tip-force"})
 _STREAM_STALE = frozenset({"force-stale", "mtm-stale"})
 _NO_ADVANCE = frozenset({"blank-frame", "saturated-frame", "explore-guard"})
+
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
+_ZEROS_5 = np.zeros(5)  # a zero joint velocity candidate (read only by the kernels)
+_EMPTY = np.zeros(0)  # an absent array (no MTM, no tip force sensor, no setpoint yet) for the kernels
 
 
 @dataclass(frozen=True)
@@ -236,7 +242,6 @@ class SafetyMonitor:
         self._retract_from: Vec | None = None
         self._retract_axis: Vec | None = None
         self._hold_ok_since: float | None = None
-        self._mtm_prev: tuple[float, Vec] | None = None
         self._frame_key: int | None = None
         self._sum_frame: np.ndarray | None = None
         self._sum_frame_index: int | None = None
@@ -244,6 +249,38 @@ class SafetyMonitor:
         self._frame_flags = (False, False)
         self._rejected = False
         self._accepted_obs: Observation | None = None
+        # The kernels' arrays, fixed at setup (safety_kernels).
+        #: Use the compiled checks for inputs of the usual types (False: the Python reference path).
+        self.use_kernels = True
+        self._lateral_code = _sk.LATERAL_CODES.get(lateral, -1)
+        self._shape_n = (self._n_joints,)
+        self._params = np.zeros(_sk.N_PARAMS)
+        self._params[_sk.P_STALE_S] = self.stale_s
+        self._params[_sk.P_TIMEOUT_S] = self.timeout_s
+        self._params[_sk.P_STREAM_TIMEOUT_S] = cfg.stream_timeout_s
+        self._params[_sk.P_MTM_MAX_SPEED] = cfg.mtm_max_speed_m_s
+        self._params[_sk.P_TRACK_LIMIT_M] = cfg.tracking_error_factor * limits.repeatability_m
+        self._mtm_state = np.zeros(5)  # the MTM jump detector's last sample: valid, t_s, p
+        self._check_out = np.zeros(2)
+        self._joint_lim = np.ascontiguousarray(np.stack([np.asarray(limits.q_lower, float).ravel(),
+                                                         np.asarray(limits.q_upper, float).ravel(),
+                                                         np.asarray(limits.qd_max, float).ravel()])) \
+            if len(self._q_upper_l) == len(self._qd_max_l) == self._n_joints else None
+
+    @property
+    def _mtm_prev(self) -> tuple[float, Vec] | None:
+        """The MTM jump detector's last sample ``(t_s, p)`` or ``None`` (held in ``_mtm_state``)."""
+        st = self._mtm_state
+        return (float(st[_sk.S_T]), st[_sk.S_P:].copy()) if st[_sk.S_VALID] != 0.0 else None
+
+    @_mtm_prev.setter
+    def _mtm_prev(self, value: tuple[float, Vec] | None) -> None:
+        st = self._mtm_state
+        if value is None:
+            st[:] = 0.0
+        else:
+            st[_sk.S_VALID], st[_sk.S_T] = 1.0, float(value[0])
+            st[_sk.S_P:] = np.asarray(value[1], dtype=float).reshape(3)
 
     # ------------------------------------------------------------------ events
 
@@ -278,8 +315,79 @@ class SafetyMonitor:
         """Check one tick's inputs; return what the framework may see, or ``None`` (do not step it).
 
         ``q_commanded`` is the joint target sent last tick (default: the monitor's own), for
-        the blocked-joint check.
+        the blocked-joint check. The checks' arithmetic is one kernel
+        (:func:`~pcle_cli.control.safety_kernels.input_checks`) for observations of the usual
+        types; others go through the same checks in Python.
         """
+        q_cmd = self._q_cmd if q_commanded is None else np.asarray(q_commanded, dtype=float)
+        q, qd, tip_p, tip_R, wrench = obs.q, obs.qd, obs.tip_p, obs.tip_R, obs.wrench_ee
+        mtm_p, mtm_R, mtm_v, tip_f = obs.mtm_p, obs.mtm_R, obs.mtm_v, obs.tip_force_n
+        n_shape = self._shape_n
+        if not (self.use_kernels and self._lateral_code >= 0
+                and type(q) is _ND and q.dtype is _F64 and q.shape == n_shape
+                and type(qd) is _ND and qd.dtype is _F64 and qd.ndim == 1
+                and type(tip_p) is _ND and tip_p.dtype is _F64 and tip_p.ndim == 1
+                and type(tip_R) is _ND and tip_R.dtype is _F64 and tip_R.ndim == 2
+                and type(wrench) is _ND and wrench.dtype is _F64 and wrench.ndim == 1
+                and (mtm_p is None or (type(mtm_p) is _ND and mtm_p.dtype is _F64 and mtm_p.shape == (3,)))
+                and (mtm_R is None or (type(mtm_R) is _ND and mtm_R.dtype is _F64 and mtm_R.ndim == 2))
+                and (mtm_v is None or (type(mtm_v) is _ND and mtm_v.dtype is _F64 and mtm_v.ndim == 1))
+                and (tip_f is None or (type(tip_f) is _ND and tip_f.dtype is _F64 and tip_f.ndim == 1))
+                and (q_cmd is None or q_cmd.shape == n_shape)):
+            return self._pre_step_python(obs, q_commanded)
+        t = float(obs.t_s)
+        self._pending = pending = set()
+        self._rejected = False
+        self._accepted_obs = None
+        frame = obs.frame
+        if frame is None:
+            frame_sum = None
+        elif frame is self._sum_frame and obs.frame_index == self._sum_frame_index:
+            frame_sum = self._frame_sum  # the same frame object as last tick: its sum is known
+        else:
+            frame_sum = float(np.sum(frame))
+            self._sum_frame, self._sum_frame_index, self._frame_sum = frame, obs.frame_index, frame_sum
+        track = q_cmd is not None and self.state != "FAULT"
+        out = self._check_out
+        try:
+            flags = _sk.input_checks(
+                t, q, qd, tip_p, tip_R, wrench, float(obs.wrench_t_s), _EMPTY if mtm_p is None else mtm_p,
+                _EMPTY if mtm_R is None else mtm_R, _EMPTY if mtm_v is None else mtm_v, float(obs.mtm_t_s),
+                float(obs.frame_t_s), float(obs.frame_cr), 0.0 if frame_sum is None else frame_sum,
+                _EMPTY if tip_f is None else tip_f, q_cmd if track else _EMPTY, self._joint_scale, self._params,
+                self._lateral_code, track, int(obs.frame_index), self._enabled_t_s, self._mtm_state, out)
+        except (TypeError, ValueError):  # scalars of unusual types (complex, None, ...): the Python path
+            return self._pre_step_python(obs, q_commanded)
+        if flags & _sk.NONFINITE:
+            pending.add("nonfinite-input")
+            self._rejected = True
+            bad = [f.name for f in dataclasses.fields(obs) if _has_nonfinite(getattr(obs, f.name))]
+            if "nonfinite-input" not in self.causes:
+                self._event(t, "input_rejected", fields=bad)
+            return None
+        self._accepted_obs = obs
+        if self._lateral_code == 0:  # hand
+            return obs
+        if flags & _sk.TRACKING:
+            limit_m = self.cfg.tracking_error_factor * self.limits.repeatability_m
+            self.fault(t, "joint-block", joint=int(out[_sk.O_ERR_JOINT]),
+                       tracking_error_um=round(float(out[_sk.O_ERR_MAX]) * 1e6, 3), limit_um=round(limit_m * 1e6, 3))
+        if flags & _sk.FRAME_STALE:
+            pending.add("frame-stale")
+        timeout = bool(flags & _sk.FRAME_TIMEOUT)
+        if timeout:
+            pending.add("frame-timeout")
+        if flags & _sk.FORCE_STALE:
+            pending.add("force-stale")
+        if flags & _sk.MTM_STALE:
+            pending.add("mtm-stale")
+        jump = bool(flags & _sk.MTM_JUMP)
+        if jump:
+            pending.add("mtm-jump")
+        return self._pre_step_rest(t, obs, frame_sum, timeout, jump)
+
+    def _pre_step_python(self, obs: Observation, q_commanded: Vec | None = None) -> Observation | None:
+        """:meth:`pre_step` in Python for inputs of any type (the reference of the kernel path)."""
         t = float(obs.t_s)
         self._pending = set()
         self._rejected = False
@@ -337,6 +445,11 @@ class SafetyMonitor:
                     self._mtm_prev = (float(obs.mtm_t_s), p.copy())
             if jump:
                 self._pending.add("mtm-jump")
+        return self._pre_step_rest(t, obs, frame_sum, timeout, jump)
+
+    def _pre_step_rest(self, t: float, obs: Observation, frame_sum: float | None, timeout: bool,
+                       jump: bool) -> Observation:
+        """The image guards, the tip force and the state transitions of :meth:`pre_step`."""
         if self.image_guards and obs.frame is not None and obs.frame_index != self._frame_key:
             self._frame_key = obs.frame_index
             self._frame_flags = frame_flags(obs.frame, self.cfg, frame_sum=frame_sum)
@@ -431,6 +544,10 @@ class SafetyMonitor:
         if xd_des is None:
             resp.add("zero")
             return self._finish(t, np.zeros(6), resp)
+        tip_R = obs.tip_R
+        if (self.use_kernels and type(xd_des) is _ND and xd_des.dtype is _F64 and xd_des.shape == (6,)
+                and type(tip_R) is _ND and tip_R.dtype is _F64 and tip_R.shape == (3, 3)):
+            return self._command_kernel(t, xd_des, tip_R, axial_mode, resp)
         xd = np.asarray(xd_des, dtype=float).reshape(-1)
         if xd.size != 6 or not _finite(xd):
             self._pending.add("nonfinite-command")
@@ -459,6 +576,38 @@ class SafetyMonitor:
         xd[:3] = v
         return self._finish(t, xd, resp)
 
+    def _command_kernel(self, t: float, xd_des: Vec, tip_R: Vec, axial_mode: str, resp: set[str]) -> Vec:
+        """The guards of :meth:`command` on a (6,) float twist: one kernel."""
+        pending = self._pending
+        word = 0
+        if pending:
+            if not pending.isdisjoint(_STREAM_STALE):
+                word |= _sk.G_STREAM_STALE
+            if "frame-stale" in pending:
+                word |= _sk.G_FRAME_STALE
+            if not pending.isdisjoint(_NO_ADVANCE):
+                word |= _sk.G_NO_ADVANCE
+        if axial_mode == "explore":
+            word |= _sk.G_EXPLORE
+        if self.image_guards:
+            word |= _sk.G_IMAGE_GUARDS
+        xd = np.empty(6)
+        r = _sk.command_guards(xd_des, tip_R, word, self.max_advance_m_s, xd)
+        if r:
+            if r & _sk.R_NONFINITE:
+                pending.add("nonfinite-command")
+                resp.add("zero")
+                return self._finish(t, np.zeros(6), resp)
+            if r & _sk.R_STOP_LATERAL:
+                resp.add("stop-lateral")
+            if r & _sk.R_STOP_AXIAL:
+                resp.add("stop-axial")
+            if r & _sk.R_EXPLORE_GUARD:
+                pending.add("explore-guard")
+            if r & _sk.R_NO_ADVANCE:
+                resp.add("no-advance")
+        return self._finish(t, xd, resp)
+
     def joint_velocity(self, obs: Observation, qd: np.ndarray | None, found: bool, status: str = "") -> Vec:
         """The joint velocity to send: QP failures counted, NaN refused, clipped to the limits."""
         t = float(obs.t_s)
@@ -466,6 +615,7 @@ class SafetyMonitor:
         n = self._n_joints
         out_l: list[float] = [0.0] * n
         out: Vec | None = None  # a candidate of another length (then numpy's broadcasting decides)
+        cand_ok: Vec | None = None  # the candidate to clip (None: zero)
         if not found:
             self._qp_failures += 1
             self._pending.add("qp-failed")
@@ -483,6 +633,7 @@ class SafetyMonitor:
                 resp.add("zero")
             elif self.state not in ("FAULT", "HOLD") and not self._rejected:
                 if cand.size == n:
+                    cand_ok = cand
                     out_l = cand.tolist()
                 else:
                     out = cand
@@ -492,9 +643,25 @@ class SafetyMonitor:
         if out is not None or (q is not None and q.shape != (n,)) or (
                 self._q_cmd is not None and self._q_cmd.shape != (n,)):
             out = self._joint_velocity_array(np.array(out_l) if out is None else out, q)
+        elif self.use_kernels and self._joint_lim is not None:
+            out = self._joint_velocity_kernel(cand_ok, q)
         else:
             out = self._joint_velocity_floats(out_l, q)
         self._finish(t, None, resp, final=True)
+        return out
+
+    def _joint_velocity_kernel(self, cand: Vec | None, q: Vec | None) -> Vec:
+        """:meth:`_joint_velocity_floats` in one kernel (``cand`` None: zero velocity)."""
+        n = self._n_joints
+        reset = q is not None and (self._q_cmd is None or (self.state == "FAULT" and not self._ref_frozen))
+        if reset:
+            self._q_cmd = np.empty(n)
+            self._ref_frozen = self.state == "FAULT"
+        q_cmd = self._q_cmd
+        out = np.empty(n)
+        _sk.joint_limits(_ZEROS_5 if cand is None and n == 5 else (np.zeros(n) if cand is None else cand),
+                         _EMPTY if q is None else q, _EMPTY if q_cmd is None else q_cmd, self._joint_lim, self.dt_s,
+                         q is not None, reset, q_cmd is not None, out)
         return out
 
     def _joint_velocity_floats(self, out_l: list[float], q: Vec | None) -> Vec:

@@ -185,3 +185,47 @@ def test_monitor_kernel_path_is_taken() -> None:
     rng = np.random.default_rng(0)
     assert mk.pre_step(_observation(rng, 1, 0.0, np.zeros(5), False)) is not None
     assert not calls
+
+
+# --------------------------------------------------------------------------- hybrid law, step gate, Algorithm 2
+
+from pcle_cli.control.hybrid import axial_twist, hybrid_twist, hybrid_velocity, projections, unit_normal  # noqa: E402
+
+
+def test_hybrid_twist_equals_the_matrix_law() -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(2000):
+        n = unit_normal(rng.normal(size=3))
+        xd_c = rng.normal(scale=1e-3, size=6)
+        v = float(rng.normal(scale=1e-3))
+        want = hybrid_velocity(*projections(n)[:1], xd_c, projections(n)[1], axial_twist(n, v))
+        got = hybrid_twist(n, xd_c, v)
+        assert np.allclose(got, want, rtol=0.0, atol=1e-13 * (np.abs(xd_c).max() + abs(v)))
+
+
+def test_step_gate_pose_lookup_equals_the_scan() -> None:
+    """pose_at by bisection gives the pose the former linear scan gave (ticks in order or not)."""
+    from pcle_cli.focus.step_judge import StepGate
+
+    rng = np.random.default_rng(9)
+    for ordered in (True, False):
+        gate = StepGate(0.01, 1 / 60, 0.005, 1e-6, 5e-6, clock_hz=600)
+        times = np.arange(400) * 0.005
+        if not ordered:
+            times = times[rng.permutation(400)][:50]
+        recorded = []
+        for t in times:
+            p = rng.normal(size=3)
+            gate.track(float(t), p, np.array([0.0, 0.0, 1.0]))
+            recorded.append((gate.ticks(t), p.copy()))
+        kept = recorded[-len(gate._poses):]
+        for t in rng.uniform(-0.1, 2.1, 200):
+            tick = gate.ticks(t)
+            best = None
+            for tk, p in kept:
+                if tk <= tick:
+                    best = p
+                else:
+                    break
+            want = kept[0][1] if best is None else best
+            assert np.array_equal(gate.pose_at(float(t)), want)

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pcle_cli.jit import kernel
+
 Array = NDArray[np.float64]
 
 _I3 = np.eye(3)
@@ -50,6 +52,36 @@ def hybrid_velocity(K_c: ArrayLike, xd_c: ArrayLike, K_a: ArrayLike, xd_a: Array
     """``K_c xd_c + K_a xd_a`` (6,), the desired probe twist in the base frame."""
     out = np.asarray(K_c, dtype=float) @ np.asarray(xd_c, dtype=float).reshape(6)
     out += np.asarray(K_a, dtype=float) @ np.asarray(xd_a, dtype=float).reshape(6)
+    return out
+
+
+@kernel
+def _hybrid_twist(n, xd_c, v_axial_m_s, out):  # pragma: no cover - compiled
+    # K_c xd_c + K_a [v n; 0] with the matrices' rows written out: (I - n n^T) v_c + n n^T (v n); w_c
+    va0 = n[0] * v_axial_m_s
+    va1 = n[1] * v_axial_m_s
+    va2 = n[2] * v_axial_m_s
+    for i in range(3):
+        lat = 0.0
+        ax = 0.0
+        for j in range(3):
+            pa = n[i] * n[j]
+            pc = (1.0 if i == j else 0.0) - pa
+            lat += pc * xd_c[j]
+            ax += pa * (va0 if j == 0 else (va1 if j == 1 else va2))
+        out[i] = lat + ax
+    for i in range(3, 6):
+        out[i] = xd_c[i] + 0.0
+
+
+def hybrid_twist(n: Array, xd_c: Array, v_axial_m_s: float) -> Array:
+    """``K_c xd_c + K_a [v n; 0]`` (6,) for a unit normal ``n``: one kernel, no 6x6 matrices.
+
+    The value of ``hybrid_velocity(*projections(n), xd_c, axial_twist(n, v))`` within rounding
+    (``n`` is taken as given, already unit). ``n`` (3,) and ``xd_c`` (6,) float arrays.
+    """
+    out = np.empty(6)
+    _hybrid_twist(n, xd_c, float(v_axial_m_s), out)
     return out
 
 

@@ -59,6 +59,7 @@ AxialKind = Literal["optimizer", "prior", "combined"]
 AXIAL_KINDS: tuple[str, ...] = ("optimizer", "prior", "combined")
 
 _UP = np.array([0.0, 0.0, 1.0])
+_F64 = np.dtype(np.float64)
 
 
 class PriorFocus:
@@ -117,11 +118,14 @@ class PriorFocus:
     def _unit(normal: np.ndarray | None) -> np.ndarray:
         if normal is None:
             return _UP
-        n = np.asarray(normal, dtype=np.float64).reshape(3)
-        norm = math.sqrt(float(n.dot(n)))  # np.linalg.norm of a 1-D vector (same dot, same value)
+        if type(normal) is np.ndarray and normal.dtype is _F64 and normal.shape == (3,):
+            x, y, z = normal.tolist()
+        else:
+            x, y, z = np.asarray(normal, dtype=np.float64).reshape(3).tolist()
+        norm = math.sqrt(x * x + y * y + z * z)  # np.linalg.norm of a 3-vector (within rounding)
         if not math.isfinite(norm) or norm < 1e-12:
-            raise ConfigError(f"axial controller: normal must be a non-zero finite 3-vector, got {n.tolist()}")
-        return n / norm
+            raise ConfigError(f"axial controller: normal must be a non-zero finite 3-vector, got {[x, y, z]}")
+        return np.array([x / norm, y / norm, z / norm])
 
     def in_region(self, tip_p_m: np.ndarray) -> bool:
         """Whether the tip's lateral position is inside the registration region (with margin)."""
@@ -176,15 +180,23 @@ class PriorFocus:
         normal
             Axial direction outside the region (minus the shaft direction); +z if None.
         """
-        p = np.asarray(tip_p_m, dtype=np.float64).reshape(3)
-        if not (np.all(np.isfinite(p)) and np.isfinite(q)):
+        p = np.array(tip_p_m, dtype=np.float64).reshape(3)  # a copy: kept as p_prev_m
+        px, py, pz = p.tolist()
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(q)):
             raise ConfigError(f"axial controller: q and tip position must be finite, got q={q}, p={p.tolist()}")
         inside = self.kind != "optimizer" and self.in_region(p)
         n = self.normal_at(p, normal) if inside else self._unit(normal)
         first = self.p_prev_m is None
-        dx = np.zeros(3) if first else p - self.p_prev_m
-        dx_axial = float(n @ dx)
-        lateral_m = float(np.linalg.norm(dx - n * dx_axial))
+        # On floats: n . dx and |dx - n (n . dx)| (np.dot and np.linalg.norm within rounding).
+        nx, ny, nz = n.tolist()
+        if first:
+            dx = dy = dz = 0.0
+        else:
+            qx, qy, qz = self.p_prev_m.tolist()
+            dx, dy, dz = px - qx, py - qy, pz - qz
+        dx_axial = nx * dx + ny * dy + nz * dz
+        lx, ly, lz = dx - nx * dx_axial, dy - ny * dx_axial, dz - nz * dx_axial
+        lateral_m = math.sqrt(lx * lx + ly * ly + lz * lz)
         self.axial_coord_m += dx_axial
         s = self.axial_coord_m
         self.p_prev_m = p

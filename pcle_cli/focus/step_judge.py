@@ -37,6 +37,7 @@ and the step's velocity is held until the next frame (what pcle did with zero la
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from typing import Literal
@@ -54,6 +55,20 @@ SETTLE_LIMIT_FRAMES = 1.0
 POSE_HISTORY_S = 1.0
 #: ``done_tick`` when no step is pending (every frame may judge): earlier than any tick.
 NO_STEP = -(2**62)
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _floats3(v: np.ndarray) -> list[float]:
+    """A 3-vector as three Python floats."""
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
+        return v.tolist()
+    return np.asarray(v, dtype=float).reshape(3).tolist()
+
+
+def _tick_of(pose: tuple[int, tuple[float, float, float]]) -> int:
+    return pose[0]
 
 
 def clock_hz_of(control_dt_s: float, frame_dt_s: float) -> int:
@@ -123,7 +138,8 @@ class StepGate:
 
     def reset(self) -> None:
         """No step in progress, no pose history."""
-        self._poses: deque[tuple[int, np.ndarray]] = deque()
+        self._poses: deque[tuple[int, tuple[float, float, float]]] = deque()
+        self._sorted = True  # whether the recorded ticks are non-decreasing
         #: Control ticks left of the step being carried out, and its axial velocity [m/s].
         self.ticks_left = 0
         self.speed_m_s = 0.0
@@ -144,13 +160,16 @@ class StepGate:
 
     def track(self, t_s: float, tip_p_m: np.ndarray, normal: np.ndarray) -> None:
         """Record the measured tip position of this control tick; detect when a step has settled."""
-        tick = self.ticks(t_s)
-        p = np.asarray(tip_p_m, dtype=float).reshape(3)
+        tick = int(round(float(t_s) * self.clock_hz))  # self.ticks(t_s)
+        px, py, pz = _floats3(tip_p_m)
         poses = self._poses
-        poses.append((tick, p.copy()))
+        if poses and tick < poses[-1][0]:
+            self._sorted = False  # times handed out of order: pose_at scans as it always did
+        poses.append((tick, (px, py, pz)))  # a tuple of floats: nothing the caller holds
         while len(poses) > 2 and poses[1][0] < tick - self.history_ticks:
             poses.popleft()
-        axial = float(np.asarray(normal, dtype=float) @ p)
+        nx, ny, nz = _floats3(normal)
+        axial = nx * px + ny * py + nz * pz  # n . p (the order of a 3-term dot)
         if self.done_tick is None and self.ticks_left == 0 and tick >= self._cmd_end_tick:
             moved = math.inf if self._axial_prev is None else abs(axial - self._axial_prev)
             if moved < self.resolution_m or tick >= self._cmd_end_tick + self.settle_limit_ticks:
@@ -176,17 +195,21 @@ class StepGate:
     def pose_at(self, t_s: float) -> np.ndarray:
         """The measured tip position at the latest control tick at or before ``t_s`` (the oldest kept if none)."""
         tick = self.ticks(t_s)
+        poses = self._poses
+        if not poses:
+            raise ValueError("step gate: no pose recorded yet; call track() first")
+        if self._sorted:  # ticks non-decreasing: the last one at or before ``tick`` by bisection
+            i = bisect.bisect_right(poses, tick, key=_tick_of) - 1
+            return np.array(poses[max(i, 0)][1])
         best = None
-        for t, p in self._poses:
+        for t, p in poses:
             if t <= tick:
                 best = p
             else:
                 break
         if best is None:
-            if not self._poses:
-                raise ValueError("step gate: no pose recorded yet; call track() first")
-            best = self._poses[0][1]
-        return best.copy()
+            best = poses[0][1]
+        return np.array(best)
 
     def start_step(self, t_s: float, delta_m: float) -> None:
         """Carry out ``delta_m`` along the normal from this control tick on (zero: nothing to judge)."""

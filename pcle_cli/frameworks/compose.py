@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from pcle_cli.control.admittance import admittance_velocity
-from pcle_cli.control.hybrid import hybrid_velocity, projections
+from pcle_cli.control.hybrid import hybrid_twist
 from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
 from pcle_cli.focus.step_judge import StepGate
@@ -146,9 +146,6 @@ class AutoFocusAxial:
     axial_speed_m_s: float = 0.0
     mode: str = "operator"
     info: dict[str, Any] = field(default_factory=dict)
-    #: The hybrid law's (K_c, K_a) and the bytes of the normal they were built for.
-    _projections: tuple[np.ndarray, np.ndarray] | None = None
-    _projections_key: bytes = b""
 
     def reset(self, context: FrameworkContext, obs: Observation) -> None:
         """Build the axial controller for the chosen variant (optimizer, prior, combined)."""
@@ -198,14 +195,10 @@ class AutoFocusAxial:
             return xd_lateral, "operator", self.info
         if gate is not None:
             self.axial_speed_m_s = gate.velocity()
-        key = n.tobytes()
-        if key != self._projections_key:  # the same normal tick after tick: the same matrices
-            self._projections = projections(n)
-            self._projections_key = key
-        k_c, k_a = self._projections
-        xd_a = np.zeros(6)
-        xd_a[:3] = n * self.axial_speed_m_s
-        return hybrid_velocity(k_c, xd_lateral, k_a, xd_a), self.mode, self.info
+        xd_c = xd_lateral
+        if not (type(xd_c) is np.ndarray and xd_c.dtype == np.float64 and xd_c.shape == (6,)):
+            xd_c = np.asarray(xd_c, dtype=float).reshape(6)
+        return hybrid_twist(n, xd_c, self.axial_speed_m_s), self.mode, self.info
 
 
 # ----------------------------------------------------------------------------- framework

@@ -158,6 +158,8 @@ def test_monitor_kernels_equal_the_python_reference(lateral: str) -> None:
                 xd[rng.integers(6)] = np.nan
             mode = str(rng.choice(["gradient", "explore", "operator"]))
             qd = rng.normal(scale=3e-3, size=5)
+            if rng.random() < p_bad:
+                qd[rng.integers(5)] = rng.choice(_BAD)
             found = bool(rng.random() > p_bad)
             res = []
             for m in (mk, mp):
@@ -229,3 +231,21 @@ def test_step_gate_pose_lookup_equals_the_scan() -> None:
                     break
             want = kept[0][1] if best is None else best
             assert np.array_equal(gate.pose_at(float(t)), want)
+
+
+def test_admittance_kernel_equals_the_adjoint_formula() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from pcle_cli.control.admittance import admittance_velocity
+    from pcle_cli.control.spatial import adjoint
+
+    rng = np.random.default_rng(10)
+    for k in range(1000):
+        R = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        p = rng.normal(scale=0.05, size=3)
+        F = rng.normal(size=6)
+        a, ar = float(rng.uniform(1e-5, 1e-3)), (0.0 if k % 2 else float(rng.uniform(0, 1e-2)))
+        want = adjoint(R, p) @ np.concatenate([a * F[:3], ar * F[3:]])
+        got = admittance_velocity(a, F, R, p, alpha_rot_rad_s_per_nm=ar)
+        assert np.allclose(got, want, rtol=0.0, atol=1e-14 * (np.abs(want).max() + 1e-300))
+        assert np.array_equal(admittance_velocity(a, list(F), R.tolist(), list(p), ar), want)  # other types: numpy

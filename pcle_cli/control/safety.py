@@ -77,8 +77,8 @@ _STREAM_STALE = frozenset({"force-stale", "mtm-stale"})
 _NO_ADVANCE = frozenset({"blank-frame", "saturated-frame", "explore-guard"})
 
 _ND = np.ndarray
+_NONE: frozenset[str] = frozenset()
 _F64 = np.dtype(np.float64)
-_ZEROS_5 = np.zeros(5)  # a zero joint velocity candidate (read only by the kernels)
 _EMPTY = np.zeros(0)  # an absent array (no MTM, no tip force sensor, no setpoint yet) for the kernels
 
 
@@ -610,8 +610,31 @@ class SafetyMonitor:
 
     def joint_velocity(self, obs: Observation, qd: np.ndarray | None, found: bool, status: str = "") -> Vec:
         """The joint velocity to send: QP failures counted, NaN refused, clipped to the limits."""
+        q = obs.q
+        q_cmd = self._q_cmd
+        n_shape = self._shape_n
+        if (found and self.use_kernels and self._joint_lim is not None and obs is self._accepted_obs
+                and type(qd) is _ND and qd.dtype is _F64 and qd.shape == (5,) == n_shape
+                and type(q) is _ND and q.dtype is _F64 and q.shape == n_shape
+                and (q_cmd is None or q_cmd.shape == n_shape)):
+            # The usual tick in one kernel: a found (5,) solution, the accepted observation's finite q.
+            self._qp_failures = 0
+            state = self.state
+            reset = q_cmd is None or (state == "FAULT" and not self._ref_frozen)
+            if reset:
+                self._q_cmd = q_cmd = np.empty(5)
+                self._ref_frozen = state == "FAULT"
+            out = np.empty(5)
+            use = state != "FAULT" and state != "HOLD" and not self._rejected
+            bad = _sk.joint_limits(qd, use, q, q_cmd, self._joint_lim, self.dt_s, True, reset, True, out)
+            resp = set(self.responses) if self.responses else set()
+            if bad:
+                self._pending.add("nonfinite-command")
+                resp.add("zero")
+            self._finish(float(obs.t_s), None, resp, final=True)
+            return out
         t = float(obs.t_s)
-        resp = set(self.responses)
+        resp = set(self.responses) if self.responses else set()
         n = self._n_joints
         out_l: list[float] = [0.0] * n
         out: Vec | None = None  # a candidate of another length (then numpy's broadcasting decides)
@@ -659,8 +682,7 @@ class SafetyMonitor:
             self._ref_frozen = self.state == "FAULT"
         q_cmd = self._q_cmd
         out = np.empty(n)
-        _sk.joint_limits(_ZEROS_5 if cand is None and n == 5 else (np.zeros(n) if cand is None else cand),
-                         _EMPTY if q is None else q, _EMPTY if q_cmd is None else q_cmd, self._joint_lim, self.dt_s,
+        _sk.joint_limits(_EMPTY if cand is None else cand, cand is not None, _EMPTY if q is None else q, _EMPTY if q_cmd is None else q_cmd, self._joint_lim, self.dt_s,
                          q is not None, reset, q_cmd is not None, out)
         return out
 
@@ -719,7 +741,9 @@ class SafetyMonitor:
     def _finish(self, t_s: float, xd: Vec | None, resp: set[str], final: bool | None = None) -> Vec:
         if self.state == "FAULT":
             resp = {"fault"}
-        self.responses = frozenset(resp)
+        self.responses = frozenset(resp) if resp else _NONE
+        if not self._pending and not self.causes and (final or (final is None and self.lateral == "hand")):
+            return np.zeros(6) if xd is None else xd  # a quiet tick: no cause on, none off
         # The tick ends in joint_velocity (or in command for the freehand mode, which has no QP).
         if not (self.lateral == "hand" if final is None else final):
             return np.zeros(6) if xd is None else xd

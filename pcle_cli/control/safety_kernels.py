@@ -186,8 +186,11 @@ def command_guards(xd_des, tip_R, word, max_advance_m_s, out):  # pragma: no cov
 
 
 @kernel
-def joint_limits(cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, out):  # pragma: no cover - compiled
+def joint_limits(cand, use_cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, out):  # pragma: no cover - compiled
     """Clip ``cand`` to the velocity and position limits into ``out``; integrate ``q_cmd`` in place.
+
+    Returns 1 when ``cand`` is not finite, whether or not ``use_cand`` asks to use it (then
+    zero velocity is clipped, as without ``use_cand``), else 0.
 
     ``lim`` is ``(3, n)``: joint lower, upper limits and speed limits. With ``use_q`` the
     position limits of this tick apply (``(lo - q)/dt <= out <= (hi - q)/dt``, each side
@@ -196,9 +199,16 @@ def joint_limits(cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, out):  # pr
     (the second operand on ties, signed zeros).
     """
     n = out.shape[0]
+    bad = 0
+    total = 0.0  # checked whether or not it is used (a non-finite solution is reported in every state)
+    for j in range(cand.shape[0]):
+        total += cand[j]
+    if not np.isfinite(total):
+        bad = 1
+        use_cand = False
     for j in range(n):
         m = lim[2, j]
-        v = cand[j]
+        v = cand[j] if use_cand else 0.0
         lo = -m
         r = v if v > lo else lo
         v = r if r < m else m
@@ -218,3 +228,4 @@ def joint_limits(cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, out):  # pr
             x = q_cmd[j] + v * dt
             r = x if x > lim[0, j] else lim[0, j]
             q_cmd[j] = r if r < lim[1, j] else lim[1, j]
+    return bad

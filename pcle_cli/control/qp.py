@@ -50,6 +50,8 @@ _PRIMAL_TOL = 1e-6
 _DUAL_TOL = 1e-12
 _MAX_ITER = 50
 _F64 = np.dtype(np.float64)
+_ND = np.ndarray
+_SHAPE6 = (6,)
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,8 @@ class VelocityQP:
         self._ones = np.ones(1)  # the kernel's weights argument when there are none (not read)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
+        self._J_shape = (6, n)
+        self._q_shape = (n,)
         self._problem = None  # the qpsolvers Problem over the same buffers (built on first use)
         # DAQP's form: no general constraints, n simple bounds (what qpsolvers passes for lb/ub only)
         self._A0 = np.zeros((0, n))
@@ -170,6 +174,22 @@ class VelocityQP:
         whenever the box solver gives up.
         """
         t0 = time.perf_counter()
+        if (weights is None and self.backend == "box" and type(J) is _ND and type(xd_des) is _ND and type(q) is _ND
+                and J.dtype is _F64 and xd_des.dtype is _F64 and q.dtype is _F64 and J.shape == self._J_shape
+                and xd_des.shape == _SHAPE6 and q.shape == self._q_shape):
+            # The loop's call: (6, n) J, (6,) twist, (n,) q, no weights, the box solver.
+            qd = self._qd
+            code = _k.assemble_and_solve(J, xd_des, q, self._ones, False, self._lim, self.dt_s, self.damping,
+                                         self._P, self._c, self._box, qd, True, _PRIMAL_TOL, _DUAL_TOL,
+                                         _MAX_ITER, _BOX_TOL)
+            if code == 0:  # _k.OK
+                return QPSolution(True, qd.copy(), "optimal", time.perf_counter() - t0)
+            return self._solve_general(J, xd_des, q, None, t0)
+        return self._solve_general(J, xd_des, q, weights, t0)
+
+    def _solve_general(self, J: ArrayLike, xd_des: ArrayLike, q: ArrayLike, weights: ArrayLike | None,
+                       t0: float) -> QPSolution:
+        """:meth:`solve` for inputs of any type and every outcome (the statuses, the DAQP fallback)."""
         n = self.n
         try:
             Jm = J if type(J) is np.ndarray and J.dtype is _F64 else np.asarray(J, dtype=float)

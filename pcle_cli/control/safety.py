@@ -142,6 +142,24 @@ def _std_below(img: np.ndarray, threshold: float, img_sum: float | None = None) 
     return bool(float(img.std()) < threshold)
 
 
+_ONES32: dict[int, np.ndarray] = {}
+
+
+def _frame_sum(frame: Any) -> float:
+    """The sum of a frame's pixels (``float(np.sum(frame))``; one BLAS dot for a float32 frame).
+
+    Only its finiteness and :func:`_std_below`'s bound use it: a float32 dot with ones is a
+    float32 sum in another order, within the same ``gamma`` error bound, non-finite whenever
+    a pixel is (or the float32 sum overflows), at a third of ``np.sum``'s cost.
+    """
+    if type(frame) is np.ndarray and frame.dtype == np.float32 and frame.flags.c_contiguous and frame.size > 0:
+        ones = _ONES32.get(frame.size)
+        if ones is None:
+            ones = _ONES32[frame.size] = np.ones(frame.size, dtype=np.float32)
+        return float(np.dot(frame.reshape(-1), ones))
+    return float(np.sum(frame))
+
+
 #: Below this sum of magnitudes every element is finite and no partial sum, in any order, overflows.
 _SAFE_MAGNITUDE = 1e300
 
@@ -345,7 +363,7 @@ class SafetyMonitor:
         elif frame is self._sum_frame and obs.frame_index == self._sum_frame_index:
             frame_sum = self._frame_sum  # the same frame object as last tick: its sum is known
         else:
-            frame_sum = float(np.sum(frame))
+            frame_sum = _frame_sum(frame)
             self._sum_frame, self._sum_frame_index, self._frame_sum = frame, obs.frame_index, frame_sum
         track = q_cmd is not None and self.state != "FAULT"
         out = self._check_out
@@ -397,7 +415,7 @@ class SafetyMonitor:
         elif obs.frame is self._sum_frame and obs.frame_index == self._sum_frame_index:
             frame_sum = self._frame_sum  # the same frame object as last tick: its sum is known
         else:
-            frame_sum = float(np.sum(obs.frame))
+            frame_sum = _frame_sum(obs.frame)
             self._sum_frame, self._sum_frame_index, self._frame_sum = obs.frame, obs.frame_index, frame_sum
         if not _finite(obs.t_s, obs.q, obs.qd, obs.tip_p, obs.tip_R, obs.wrench_ee, obs.wrench_t_s, obs.mtm_p,
                        obs.mtm_R, obs.mtm_v, obs.mtm_t_s, obs.frame_t_s, obs.frame_cr, frame_sum, obs.tip_force_n):

@@ -19,6 +19,7 @@ normal. The hybrid law (paper eq. 1) combines them: ``K_c xd_c + K_a xd_a``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -165,7 +166,15 @@ class AutoFocusAxial:
 
     def normal(self, obs: Observation) -> np.ndarray:
         """Tissue normal estimate from what the controller can know (DESIGN §3)."""
-        return self.controller.normal_at(obs.tip_p, fallback=-obs.tip_R[:, 2])
+        tip_R = obs.tip_R
+        if (getattr(self.controller, "model", None) is None and type(tip_R) is np.ndarray
+                and tip_R.dtype == np.float64 and tip_R.shape == (3, 3)):
+            # No prior model: minus the shaft direction, normalised (normal_at's fallback on floats)
+            (_, _, x), (_, _, y), (_, _, z) = tip_R.tolist()
+            norm = math.sqrt(x * x + y * y + z * z)
+            if math.isfinite(norm) and norm >= 1e-12:
+                return np.array([-x / norm, -y / norm, -z / norm])
+        return self.controller.normal_at(obs.tip_p, fallback=-tip_R[:, 2])
 
     def _decide(self, obs: Observation, tip_p: np.ndarray, n: np.ndarray, xd_lateral: np.ndarray) -> Any:
         operator_axial = float(n @ xd_lateral[:3])

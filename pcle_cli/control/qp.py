@@ -316,4 +316,4 @@ def _bench_setup():
 
 
 #: Timed stages for ``pcle bench`` (name -> (setup, description)); ``pcle_cli.bench`` collects them.
-BENCH_STAGES = {"qp": (_bench_setup, "velocity QP (DAQP called directly), SHER 6x5 Jacobian, one solve")}
+BENCH_STAGES = {"qp": (_bench_setup, "velocity QP (compiled box solver, DAQP fallback), SHER 6x5 Jacobian, one solve")}

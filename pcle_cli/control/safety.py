@@ -45,6 +45,13 @@ the paper's traditional frameworks). While a teleoperation
 framework is held (HOLD, or its MTM stream stopped) the monitor presents the clutch as
 pressed, so that the framework re-anchors both sides on release (as the dVRK re-aligns
 before teleoperation resumes) instead of chasing the MTM's motion during the outage.
+
+The per-tick arithmetic (finiteness of every observed quantity, the watchdogs, the tracking
+error, the MTM jump detector, the command guards and the joint limits) runs in compiled
+kernels (:mod:`pcle_cli.control.safety_kernels`) over the observation's arrays for inputs of
+the usual types (float64 arrays of the expected shapes); the event and state-machine logic
+stays here and does its bookkeeping only when a check trips. Inputs of other types take the
+same checks in Python (``use_kernels = False`` forces that path; tests compare the two).
 """
 
 from __future__ import annotations

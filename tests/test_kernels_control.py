@@ -249,3 +249,19 @@ def test_admittance_kernel_equals_the_adjoint_formula() -> None:
         got = admittance_velocity(a, F, R, p, alpha_rot_rad_s_per_nm=ar)
         assert np.allclose(got, want, rtol=0.0, atol=1e-14 * (np.abs(want).max() + 1e-300))
         assert np.array_equal(admittance_velocity(a, list(F), R.tolist(), list(p), ar), want)  # other types: numpy
+
+
+def test_qp_falls_back_to_daqp_when_the_box_solver_gives_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An iteration limit the box solver cannot meet: DAQP solves the same buffers (its bytes exactly)."""
+    import pcle_cli.control.qp as qp_module
+
+    monkeypatch.setattr(qp_module, "_MAX_ITER", 0)
+    box = VelocityQP(QL, QU, -VU, VU, DT)
+    direct = VelocityQP(QL, QU, -VU, VU, DT, backend="daqp")
+    rng = np.random.default_rng(13)
+    for _ in range(50):
+        J = sher_like_jacobian(tilt_rad=float(rng.uniform(-0.4, 0.4)))
+        q = rng.uniform(QL, QU)
+        xd = rng.normal(scale=[3e-3, 3e-3, 3e-3, 0.2, 0.2, 0.2]) * 10.0
+        a, b = box.solve(J, xd, q), direct.solve(J, xd, q)
+        assert a.found and b.found and a.qd.tobytes() == b.qd.tobytes()

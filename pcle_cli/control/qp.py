@@ -20,7 +20,6 @@ status string, in the spirit of qpsolvers' own ``Solution`` and exception hierar
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -107,8 +106,6 @@ class VelocityQP:
         self.n = n
         self.dt_s = float(dt_s)
         self.damping = float(damping)
-        self._eye = np.eye(n)
-        self._damp_eye = self.damping * self._eye
         self._q_lower_l = self.q_lower.tolist()
         self._q_upper_l = self.q_upper.tolist()
         self._qd_lower_l = self.qd_lower.tolist()

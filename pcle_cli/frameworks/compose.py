@@ -19,13 +19,14 @@ normal. The hybrid law (paper eq. 1) combines them: ``K_c xd_c + K_a xd_a``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from pcle_cli.control.admittance import admittance_velocity
-from pcle_cli.control.hybrid import hybrid_velocity, projections
+from pcle_cli.control.hybrid import hybrid_twist
 from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
 from pcle_cli.focus.step_judge import StepGate
@@ -146,9 +147,6 @@ class AutoFocusAxial:
     axial_speed_m_s: float = 0.0
     mode: str = "operator"
     info: dict[str, Any] = field(default_factory=dict)
-    #: The hybrid law's (K_c, K_a) and the bytes of the normal they were built for.
-    _projections: tuple[np.ndarray, np.ndarray] | None = None
-    _projections_key: bytes = b""
 
     def reset(self, context: FrameworkContext, obs: Observation) -> None:
         """Build the axial controller for the chosen variant (optimizer, prior, combined)."""
@@ -168,7 +166,15 @@ class AutoFocusAxial:
 
     def normal(self, obs: Observation) -> np.ndarray:
         """Tissue normal estimate from what the controller can know (DESIGN §3)."""
-        return self.controller.normal_at(obs.tip_p, fallback=-obs.tip_R[:, 2])
+        tip_R = obs.tip_R
+        if (getattr(self.controller, "model", None) is None and type(tip_R) is np.ndarray
+                and tip_R.dtype == np.float64 and tip_R.shape == (3, 3)):
+            # No prior model: minus the shaft direction, normalised (normal_at's fallback on floats)
+            (_, _, x), (_, _, y), (_, _, z) = tip_R.tolist()
+            norm = math.sqrt(x * x + y * y + z * z)
+            if math.isfinite(norm) and norm >= 1e-12:
+                return np.array([-x / norm, -y / norm, -z / norm])
+        return self.controller.normal_at(obs.tip_p, fallback=-tip_R[:, 2])
 
     def _decide(self, obs: Observation, tip_p: np.ndarray, n: np.ndarray, xd_lateral: np.ndarray) -> Any:
         operator_axial = float(n @ xd_lateral[:3])
@@ -198,14 +204,10 @@ class AutoFocusAxial:
             return xd_lateral, "operator", self.info
         if gate is not None:
             self.axial_speed_m_s = gate.velocity()
-        key = n.tobytes()
-        if key != self._projections_key:  # the same normal tick after tick: the same matrices
-            self._projections = projections(n)
-            self._projections_key = key
-        k_c, k_a = self._projections
-        xd_a = np.zeros(6)
-        xd_a[:3] = n * self.axial_speed_m_s
-        return hybrid_velocity(k_c, xd_lateral, k_a, xd_a), self.mode, self.info
+        xd_c = xd_lateral
+        if not (type(xd_c) is np.ndarray and xd_c.dtype == np.float64 and xd_c.shape == (6,)):
+            xd_c = np.asarray(xd_c, dtype=float).reshape(6)
+        return hybrid_twist(n, xd_c, self.axial_speed_m_s), self.mode, self.info
 
 
 # ----------------------------------------------------------------------------- framework

@@ -47,6 +47,8 @@ import math
 
 import numpy as np
 
+from pcle_cli.jit import kernel
+
 #: Largest side of the image the percept is computed on (2x2 binning until it fits).
 MAX_PX = 256
 #: Floor of the mean luminance in the contrast normalisation (a black screen has no contrast).
@@ -102,6 +104,12 @@ class _WeightedSpectrum:
         self._freq = np.zeros((0, 0))
         self._window = np.zeros((0, 0))
         self._norm = 1.0
+        #: Per-shape buffers of the look's kernels: the windowed contrast, its half-plane
+        #: spectrum, the weight x normalisation of each coefficient and its band (see _prepare).
+        self._contrast = np.zeros((0, 0))
+        self._spec = np.zeros((0, 0), dtype=np.complex128)
+        self._weight_norm = np.zeros((0, 0))
+        self._band = np.zeros((0, 0), dtype=np.int8)
 
     def _prepare(self, in_shape: tuple[int, ...], shape: tuple[int, int], field_deg: float) -> None:
         h, w = shape
@@ -124,17 +132,30 @@ class _WeightedSpectrum:
         self._window = win
         self._shape = shape
         self._in_shape = in_shape
+        # The same product as weighted_power forms per look (weight x norm), once per shape.
+        self._weight_norm = self._weight * self._norm
+        self._contrast = np.zeros(shape)
+        self._spec = np.zeros(csf.shape, dtype=np.complex128)
+        self._band = np.zeros(csf.shape, dtype=np.int8)
         self._on_prepare()
 
     def _on_prepare(self) -> None:
         """Hook for the models' per-shape tables (called after the spectrum's are built)."""
 
-    def weighted_power(self, image: np.ndarray) -> np.ndarray:
-        """CSF-weighted power of each (half-plane) spatial frequency, normalised so they sum to the contrast energy."""
-        img = np.asarray(image, dtype=np.float64)
+    def _binned(self, image: np.ndarray) -> np.ndarray:
+        """The image binned 2x2 until its sides fit :data:`MAX_PX` (prepares the tables of its shape).
+
+        A frame that needs no binning is returned as it is (float32 or float64: the kernels
+        read it in float64, as the conversion would give).
+        """
+        img = np.asarray(image)
         if img.ndim != 2 or min(img.shape) < 4:
             raise ValueError(f"a sharpness percept needs a 2-D image of at least 4x4 px, got shape {img.shape}")
+        if img.dtype != np.float64 and img.dtype != np.float32:
+            img = img.astype(np.float64)
         field_deg = self.display_field_deg  # (a cropped odd row or column of a binned frame is ignored)
+        if max(img.shape) > MAX_PX:
+            img = img.astype(np.float64, copy=False)
         while max(img.shape) > MAX_PX:
             h, w = (img.shape[0] // 2) * 2, (img.shape[1] // 2) * 2
             img = img[:h, :w]
@@ -143,13 +164,20 @@ class _WeightedSpectrum:
             h, w = img.shape
             hs, ws = _smooth_side(h), _smooth_side(w)
             self._prepare(np.shape(image), (hs, ws), field_deg * ws / w)
+        return img
+
+    def _spectrum(self, image: np.ndarray) -> np.ndarray:
+        """The half-plane spectrum of the windowed Weber contrast (a buffer, overwritten by the next look)."""
+        img = self._binned(image)
         h, w = self._shape
         top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
-        img = img[top:top + h, left:left + w]
-        mean = float(img.mean())
-        c = (img - mean) / max(mean, LUMINANCE_FLOOR)
-        spec = np.fft.rfft2(c * self._window)
-        return (spec.real**2 + spec.imag**2) * (self._weight * self._norm)
+        _windowed_contrast(img, top, left, self._window, self._contrast)
+        return np.fft.rfft2(self._contrast, out=self._spec)
+
+    def weighted_power(self, image: np.ndarray) -> np.ndarray:
+        """CSF-weighted power of each (half-plane) spatial frequency, normalised so they sum to the contrast energy."""
+        spec = self._spectrum(image)
+        return (spec.real**2 + spec.imag**2) * self._weight_norm
 
 
 class VisibleContrast(_WeightedSpectrum):
@@ -168,7 +196,7 @@ class VisibleContrast(_WeightedSpectrum):
 
     def __call__(self, image: np.ndarray) -> float:
         """Visible (CSF-weighted RMS) contrast of ``image``, a 2-D luminance array (>= 0)."""
-        energy = float(np.sum(self.weighted_power(image)))
+        energy = _total_energy(self._spectrum(image), self._weight_norm)
         return math.sqrt(max(energy, 0.0))
 
     def log_percept(self, image: np.ndarray) -> float:
@@ -210,11 +238,13 @@ class NormalisedBlur(_WeightedSpectrum):
         f = self._freq
         self._fine = f >= self.split_cpd
         self._coarse = (f >= self.split_cpd / 4.0) & (f < self.split_cpd)
+        self._band[...] = 0
+        self._band[self._fine] = 1
+        self._band[self._coarse] = 2
 
     def energies(self, image: np.ndarray) -> tuple[float, float]:
         """Visible contrast energy of the fine and of the coarse band of ``image``."""
-        power = self.weighted_power(image)
-        return float(np.sum(power[self._fine])), float(np.sum(power[self._coarse]))
+        return _band_energies(self._spectrum(image), self._weight_norm, self._band)
 
     def __call__(self, image: np.ndarray) -> float:
         """``E_fine / (sigma^2 + E_coarse)`` of ``image``, a 2-D luminance array (>= 0)."""
@@ -224,6 +254,79 @@ class NormalisedBlur(_WeightedSpectrum):
     def log_percept(self, image: np.ndarray) -> float:
         """``ln`` of the normalised fine-to-coarse visible contrast (floored): the discriminated quantity."""
         return 0.5 * math.log(max(self(image), RATIO_FLOOR))
+
+
+# ---------------------------------------------------------------------- kernels of one look
+
+
+@kernel
+def _windowed_contrast(img: np.ndarray, top: int, left: int, window: np.ndarray, out: np.ndarray) -> None:
+    """``out = (crop - mean) / max(mean, LUMINANCE_FLOOR) * window``, the crop ``out.shape`` at (top, left).
+
+    The crop's mean is a float64 sum in four interleaved partial sums (numpy sums pairwise:
+    the two differ by rounding).
+    """
+    h, w = out.shape
+    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+    w4 = w - w % 4
+    for i in range(h):
+        row = img[top + i, left:left + w]
+        for j in range(0, w4, 4):
+            s0 += row[j]
+            s1 += row[j + 1]
+            s2 += row[j + 2]
+            s3 += row[j + 3]
+        for j in range(w4, w):
+            s0 += row[j]
+    mean = ((s0 + s1) + (s2 + s3)) / (h * w)
+    scale = max(mean, LUMINANCE_FLOOR)
+    for i in range(h):
+        row = img[top + i, left:left + w]
+        win = window[i]
+        o = out[i]
+        for j in range(w):
+            o[j] = (row[j] - mean) / scale * win[j]
+
+
+@kernel
+def _band_energies(spec: np.ndarray, weight_norm: np.ndarray, band: np.ndarray) -> tuple[float, float]:
+    """Weighted power ``|F|^2 weight_norm`` summed over band 1 (fine) and band 2 (coarse).
+
+    Two interleaved partial sums per band (even and odd columns), added at the end.
+    """
+    h, w = spec.shape
+    f0, f1, c0, c1 = 0.0, 0.0, 0.0, 0.0
+    for i in range(h):
+        for j in range(w):
+            z = spec[i, j]
+            p = (z.real * z.real + z.imag * z.imag) * weight_norm[i, j]
+            b = band[i, j]
+            if j & 1:
+                if b == 1:
+                    f1 += p
+                elif b == 2:
+                    c1 += p
+            elif b == 1:
+                f0 += p
+            elif b == 2:
+                c0 += p
+    return f0 + f1, c0 + c1
+
+
+@kernel
+def _total_energy(spec: np.ndarray, weight_norm: np.ndarray) -> float:
+    """Weighted power ``|F|^2 weight_norm`` summed over every coefficient (two interleaved sums)."""
+    h, w = spec.shape
+    s0, s1 = 0.0, 0.0
+    for i in range(h):
+        for j in range(w):
+            z = spec[i, j]
+            p = (z.real * z.real + z.imag * z.imag) * weight_norm[i, j]
+            if j & 1:
+                s1 += p
+            else:
+                s0 += p
+    return s0 + s1
 
 
 def sharpness_model(name: str, display_field_deg: float, split_cpd: float,

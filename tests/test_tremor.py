@@ -87,7 +87,7 @@ def test_sample_on_a_clock_is_bitwise_a_single_evaluation() -> None:
     served = 0
     out = []
     for t in times:
-        served += float(t) in tr._ahead
+        served += float(t) in tr._ahead_times[tr._next:]
         d, v = tr.sample(t)
         d_ref, v_ref = _single(ref, t)
         assert d.tobytes() == d_ref.tobytes() and v.tobytes() == v_ref.tobytes(), t

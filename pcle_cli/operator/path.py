@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from pcle_cli.errors import PcleInputError
+from pcle_cli.jit import kernel
 from pcle_cli.profile import TaskConfig, load_yaml
 
 #: Largest |x|, |y| of a waypoint relative to the pole [mm]: inside the phantom's 10 mm opening.
@@ -73,6 +74,8 @@ class TaskPath:
                                   seg_len.tolist(), (seg_len**2).tolist(), self._s_list[:-1], self._s_list[1:]))
         self._length = self._s_list[-1]
         self._end_x, self._end_y = pts[-1].tolist()
+        #: The same table as an (n, 8) float64 array, for the kernels.
+        self._segment_table = np.array(self._segments, dtype=np.float64).reshape(-1, 8)
 
     # ------------------------------------------------------------------ builders
 
@@ -292,7 +295,7 @@ class PathCoverage:
         self.tolerance_m = float(tolerance_m)
         self._n = max(1, math.ceil(path.length_m / bin_m))
         self._bin_m = path.length_m / self._n
-        self._covered = bytearray(self._n)
+        self._covered = np.zeros(self._n, dtype=np.uint8)
         self._count = 0
         self.complete = False
 
@@ -314,32 +317,40 @@ class PathCoverage:
     def update_xy(self, px: float, py: float) -> float:
         """:meth:`update` on floats."""
         tol = self.tolerance_m
-        tol2 = tol * tol
-        b = self._bin_m
-        cov = self._covered
-        for x0, y0, sx, sy, seg_len, _, s0, _ in self.path._segments:
-            dx, dy = px - x0, py - y0
-            u = (dx * sx + dy * sy) / seg_len  # along the segment [m]
-            if u < -tol or u > seg_len + tol:
-                continue
-            h2 = dx * dx + dy * dy - u * u  # squared distance from the segment's line
-            if h2 > tol2:
-                continue
-            half = math.sqrt(max(tol2 - h2, 0.0))
-            lo, hi = s0 + max(u - half, 0.0), s0 + min(u + half, seg_len)
-            i0 = max(0, math.ceil(lo / b - 0.5))
-            i1 = min(self._n - 1, math.floor(hi / b - 0.5))
-            if i1 < i0:
-                continue
-            k = i1 - i0 + 1
-            new = k - cov.count(1, i0, i1 + 1)
-            if new:
-                cov[i0:i1 + 1] = b"\x01" * k
-                self._count += new
+        self._count += _cover(px, py, self.path._segment_table, tol, self._bin_m, self._covered)
         if self._count == self._n and not self.complete:
             ex, ey = px - self.path._end_x, py - self.path._end_y
-            self.complete = ex * ex + ey * ey <= tol2
+            self.complete = ex * ex + ey * ey <= tol * tol
         return self.fraction
+
+
+@kernel
+def _cover(px: float, py: float, segments: np.ndarray, tol: float, bin_m: float, covered: np.ndarray) -> int:
+    """Mark the bins of ``covered`` within ``tol`` of (px, py) on each segment; return how many are new.
+
+    ``segments`` rows are (x0, y0, dx, dy, length, length^2, s_start, s_end) (``TaskPath._segments``).
+    """
+    tol2 = tol * tol
+    n = covered.shape[0]
+    new = 0
+    for k in range(segments.shape[0]):
+        x0, y0, sx, sy, seg_len, s0 = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3], segments[k, 4], segments[k, 6]
+        dx, dy = px - x0, py - y0
+        u = (dx * sx + dy * sy) / seg_len  # along the segment [m]
+        if u < -tol or u > seg_len + tol:
+            continue
+        h2 = dx * dx + dy * dy - u * u  # squared distance from the segment's line
+        if h2 > tol2:
+            continue
+        half = math.sqrt(max(tol2 - h2, 0.0))
+        lo, hi = s0 + max(u - half, 0.0), s0 + min(u + half, seg_len)
+        i0 = max(0, math.ceil(lo / bin_m - 0.5))
+        i1 = min(n - 1, math.floor(hi / bin_m - 0.5))
+        for i in range(i0, i1 + 1):
+            if covered[i] == 0:
+                covered[i] = 1
+                new += 1
+    return new
 
 
 def read_waypoints_mm(path: str | Path) -> np.ndarray:

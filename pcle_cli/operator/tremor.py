@@ -17,8 +17,11 @@ Singh & Riviere 2002).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from pcle_cli.jit import kernel
 from pcle_cli.profile import OperatorConfig
 
 #: Depth of the slow amplitude modulation of each tremor component.
@@ -67,8 +70,13 @@ class Tremor:
         self._dm = self._a * MODULATION_DEPTH * 2 * np.pi * self._fm
         self._wd = 2 * np.pi * self._fd
         self._adw = self._ad * 2 * np.pi * self._fd
-        # Samples evaluated ahead of time for a regular clock (see sample): time -> (disp, vel).
-        self._ahead: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        # Samples evaluated ahead of time for a regular clock (see sample): their times, and
+        # displacements and velocities (rows); _next is the row the next tick would read.
+        self._ahead_t = np.full(PREFETCH_SAMPLES, np.nan)
+        self._ahead_d = np.zeros((PREFETCH_SAMPLES, 3))
+        self._ahead_v = np.zeros((PREFETCH_SAMPLES, 3))
+        self._ahead_times: list[float] = []
+        self._next = 0
         self._last_t: float | None = None
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -108,27 +116,44 @@ class Tremor:
 
         The realisation is a fixed function of time, so when the calls follow a regular clock
         ``t = k / rate`` (the control loop's), the next ``PREFETCH_SAMPLES`` ticks are
-        evaluated in one vectorised call and served from there; a time is served only if it
-        is exactly one of those (each value is bit-identical to a single evaluation).
+        evaluated in one kernel call and served from there, in order; a time is served only
+        if it is exactly the next of those (each value is bit-identical to a single
+        evaluation, :meth:`_parts`). Fresh arrays every call.
         """
         t = float(t_s)
-        ahead = self._ahead.pop(t, None)
-        if ahead is None:
-            ahead = self._evaluate_from(t)
+        i = self._next
+        times = self._ahead_times
+        if i < len(times) and times[i] == t:
+            self._next = i + 1
+            self._last_t = t
+            return self._ahead_d[i].copy(), self._ahead_v[i].copy()
+        if i < len(times) and t in times:  # skipped ahead along the same clock
+            i = times.index(t, i)
+            self._next = i + 1
+            self._last_t = t
+            return self._ahead_d[i].copy(), self._ahead_v[i].copy()
+        out = self._evaluate_from(t)
         self._last_t = t
-        return ahead
+        return out
 
     def _evaluate_from(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The sample at ``t``; on a regular clock, the next ticks' samples too (kept ahead)."""
         times = self._clock_ticks_from(t)
         if times is None:
-            tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
-            return tr + dr, tr_v + dr_v
-        tr, tr_v, dr, dr_v = self._parts(times)
-        # One fresh (3,) array per sample, as a single evaluation returns; each is served once.
-        samples = list(zip(map(np.array, tr + dr), map(np.array, tr_v + dr_v)))
-        self._ahead = dict(zip(times.tolist()[1:], samples[1:]))
-        return samples[0]
+            one = np.array([t])
+            d, v = np.zeros((1, 3)), np.zeros((1, 3))
+            self._evaluate(one, d, v)
+            return d[0], v[0]
+        self._ahead_t[:] = times
+        self._evaluate(self._ahead_t, self._ahead_d, self._ahead_v)
+        self._ahead_times = times.tolist()
+        self._next = 1
+        return self._ahead_d[0].copy(), self._ahead_v[0].copy()
+
+    def _evaluate(self, times: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
+        """Displacements and velocities at ``times`` into ``out_d``, ``out_v`` (T, 3) (the kernel)."""
+        _tremor_samples(times, self._w, self._ph, self._wm, self._phm, self._a, self._dm, self._f,
+                        self._wd, self._phd, self._ad, self._adw, out_d, out_v)
 
     def _clock_ticks_from(self, t: float) -> np.ndarray | None:
         """``PREFETCH_SAMPLES`` ticks ``k / rate``, ``(k + 1) / rate``, ... if ``t`` and the previous
@@ -148,3 +173,71 @@ class Tremor:
         n = int(round(duration_s * rate_hz))
         t = np.arange(n) / rate_hz
         return t, self.displacement_m(t)
+
+
+# ---------------------------------------------------------------------- kernel
+
+
+@kernel
+def _pairwise_row(x: np.ndarray) -> float:
+    """``x.sum()`` of a short contiguous row in numpy's order (pairwise: 8 partial sums, n <= 128)."""
+    n = x.shape[0]
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += x[i]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    m = n - n % 8
+    i = 8
+    while i < m:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        r4 += x[i + 4]
+        r5 += x[i + 5]
+        r6 += x[i + 6]
+        r7 += x[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += x[i]
+        i += 1
+    return res
+
+
+@kernel
+def _tremor_samples(times: np.ndarray, w: np.ndarray, ph: np.ndarray, wm: np.ndarray, phm: np.ndarray,
+                    a: np.ndarray, dm: np.ndarray, f: np.ndarray, wd: np.ndarray, phd: np.ndarray,
+                    ad: np.ndarray, adw: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
+    """:meth:`Tremor._parts` at each of ``times``, summed (tremor + drift) into ``out_d``, ``out_v`` (T, 3).
+
+    Each term is formed in the order ``_parts`` writes it and each axis's sum over the
+    components is numpy's pairwise sum (``_pairwise_row``), so the values are bit-identical.
+    Components are at most 128 per axis.
+    """
+    n_tr = w.shape[1]
+    n_dr = wd.shape[1]
+    tr = np.empty(n_tr)
+    tr_v = np.empty(n_tr)
+    dr = np.empty(n_dr)
+    dr_v = np.empty(n_dr)
+    pi = np.pi
+    for k in range(times.shape[0]):
+        t = times[k]
+        for ax in range(3):
+            for c in range(n_tr):
+                arg = w[ax, c] * t + ph[ax, c]
+                marg = wm[ax, c] * t + phm[ax, c]
+                env = a[ax, c] * (1 + MODULATION_DEPTH * math.sin(marg))
+                denv = dm[ax, c] * math.cos(marg)
+                sin_arg = math.sin(arg)
+                tr[c] = env * sin_arg
+                tr_v[c] = denv * sin_arg + env * 2 * pi * f[ax, c] * math.cos(arg)
+            for c in range(n_dr):
+                argd = wd[ax, c] * t + phd[ax, c]
+                dr[c] = ad[ax, c] * math.sin(argd)
+                dr_v[c] = adw[ax, c] * math.cos(argd)
+            out_d[k, ax] = _pairwise_row(tr) + _pairwise_row(dr)
+            out_v[k, ax] = _pairwise_row(tr_v) + _pairwise_row(dr_v)

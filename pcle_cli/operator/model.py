@@ -49,15 +49,8 @@ CLIMB_MARGIN = 0.02
 FOCUS_BRIGHTNESS_TAU_S = 1.0
 #: Interval over which the operator averages sharpness before judging a climbing step [s].
 COMPARE_S = 0.3
-
-
-def _norm2(d: np.ndarray) -> float:
-    """``float(np.linalg.norm(d))`` of a 1-D float array without its dispatch overhead.
-
-    numpy's norm of a vector is ``sqrt(d.dot(d))``; the dot product is kept (not ``x*x + y*y``)
-    because it rounds differently (fused multiply-add) and runs must stay bit-identical.
-    """
-    return math.sqrt(d.dot(d))
+#: Standard normal draws :class:`MotorNoise` takes from its generator at a time.
+MOTOR_NORMAL_BLOCK = 1026
 
 
 def smoothstep(x: float) -> float:
@@ -114,22 +107,55 @@ class HandIntent:
         return self.v_lateral_m_s + self.v_axial_m_s
 
 
+_new_object = object.__new__
+_set_attribute = object.__setattr__
+
+
+def _intent(t_s: float, v_lateral_m_s: np.ndarray, v_axial_m_s: np.ndarray, tremor_m: np.ndarray,
+            tremor_v_m_s: np.ndarray, pedal: bool, done: bool, phase: str, axial_mode: str, progress_m: float,
+            hand_gain: float, motor_noise: np.ndarray) -> HandIntent:
+    """``HandIntent(...)`` with every field given, without the frozen dataclass's per-field setattr.
+
+    The instance is the same (its ``__dict__`` holds the fields, in order); only the loop's
+    per-tick construction uses this.
+    """
+    intent = _new_object(HandIntent)
+    _set_attribute(intent, "__dict__", {
+        "t_s": t_s, "v_lateral_m_s": v_lateral_m_s, "v_axial_m_s": v_axial_m_s, "tremor_m": tremor_m,
+        "tremor_v_m_s": tremor_v_m_s, "pedal": pedal, "done": done, "phase": phase, "axial_mode": axial_mode,
+        "progress_m": progress_m, "hand_gain": hand_gain, "motor_noise": motor_noise})
+    return intent
+
+
 class MotorNoise:
-    """Unit 3-axis Ornstein-Uhlenbeck noise (stationary SD 1, correlation time ``tau_s``)."""
+    """Unit 3-axis Ornstein-Uhlenbeck noise (stationary SD 1, correlation time ``tau_s``).
+
+    The generator's standard normals are taken ``MOTOR_NORMAL_BLOCK`` at a time (the same
+    sequence as three draws per update: :class:`~pcle_cli.operator.perception.NormalDraws`).
+    """
 
     def __init__(self, tau_s: float, rng: np.random.Generator) -> None:
         self.tau_s = float(tau_s)
         self._rng = rng
-        self._x = rng.standard_normal(3)
+        self._x0, self._x1, self._x2 = rng.standard_normal(3).tolist()
         self._t: float | None = None
+        self._normals: list[float] = []
+        self._i = 0
 
     def sample(self, t_s: float) -> np.ndarray:
         """The noise at ``t_s`` (non-decreasing times; the exact OU update between them)."""
         if self._t is not None and t_s > self._t:
             a = math.exp(-(t_s - self._t) / self.tau_s)
-            self._x = a * self._x + math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
+            k = math.sqrt(1.0 - a * a)
+            i = self._i
+            if i + 3 > len(self._normals):
+                self._normals = self._normals[i:] + self._rng.standard_normal(MOTOR_NORMAL_BLOCK).tolist()
+                i = 0
+            n0, n1, n2 = self._normals[i:i + 3]
+            self._i = i + 3
+            self._x0, self._x1, self._x2 = a * self._x0 + k * n0, a * self._x1 + k * n1, a * self._x2 + k * n2
         self._t = float(t_s)
-        return self._x.copy()
+        return np.array((self._x0, self._x1, self._x2))
 
 
 class Operator:
@@ -180,6 +206,7 @@ class Operator:
         #: Its "sharp enough" and "poor" levels of perceived sharpness (learned: familiarise()).
         self.sharp_good, self.sharp_poor = self._levels(self.perception.vision.prior_best)
         self._start_xy_m = path.start_xy_m
+        self._start_x, self._start_y = self._start_xy_m.tolist()
 
     # ------------------------------------------------------------------ loop helpers
 
@@ -234,8 +261,7 @@ class Operator:
             self._z_m += self._v_ax_cmd * (t_s - self._t_last)  # the axial command it held since then
         if percept is None:
             self._t_last = t_s
-            return HandIntent(t_s, np.zeros(3), np.zeros(3), trem, trem_v, True, False, "wait", "idle", 0.0,
-                              gain, noise)
+            return _intent(t_s, np.zeros(3), np.zeros(3), trem, trem_v, True, False, "wait", "idle", 0.0, gain, noise)
         sharp = self._update_sharpness(t_s, percept)
         v_lat = self._lateral(t_s, percept, sharp)
         v_ax = self._axial(t_s, percept, sharp) if self.phase != "done" else 0.0
@@ -244,10 +270,8 @@ class Operator:
         done = self.phase == "done"
         # v_ax * ASSUMED_NORMAL, component by component.
         v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
-        return HandIntent(
-            t_s, v_lat, v_axial, trem, trem_v, not done, done, self.phase,
-            self._mode if not done else "idle", self.tracker.s_m, gain, noise,
-        )
+        return _intent(t_s, v_lat, v_axial, trem, trem_v, not done, done, self.phase,
+                       self._mode if not done else "idle", self.tracker.s_m, gain, noise)
 
     def _update_sharpness(self, t_s: float, percept: Percept) -> float:
         s = percept.sharpness
@@ -281,23 +305,21 @@ class Operator:
         if self.phase == "done":
             return np.zeros(3)
         speed = cfg.speed_mm_s * 1e-3 * self.speed_factor(t_s, sharp)
+        px, py = p.tolist()
         if self.phase == "approach":
-            d = self._start_xy_m - p
-            dist = _norm2(d)
+            dx, dy = self._start_x - px, self._start_y - py
+            dist = math.sqrt(dx * dx + dy * dy)
             if dist > self.tolerance_m:
-                dx, dy = d.tolist()
                 return self._velocity_towards(dx, dy, dist, speed)
             self.phase = "track"
-        px, py = p.tolist()
         tracker = self.tracker
-        tracker.update_xy(px, py)
+        lookahead = cfg.lookahead_mm * 1e-3
+        tx, ty = tracker.look_ahead_xy(px, py, lookahead)
         if tracker.done:
             self.phase = "done"
             return np.zeros(3)
-        lookahead = cfg.lookahead_mm * 1e-3
-        tx, ty = self.path.point_at_xy(tracker.s_m + lookahead)
         dx, dy = tx - px, ty - py
-        dist = _norm2(np.array([dx, dy]))
+        dist = math.sqrt(dx * dx + dy * dy)
         if tracker.remaining_m < lookahead:
             # Arriving: slow down in proportion to the distance left, never below a crawl.
             speed *= max(dist / lookahead, 0.2)

@@ -244,7 +244,6 @@ class PathTracker:
         self.window_m = max(float(window_m), 2.0 * self.tolerance_m)
         self.s_m = 0.0
         self.visited = 1  # the start point counts once tracking begins there
-        self._vertex_s = path.point_s_m.tolist()
         self.done = False
 
     def update(self, p_xy_m: np.ndarray) -> float:
@@ -254,21 +253,101 @@ class PathTracker:
 
     def update_xy(self, px: float, py: float) -> float:
         """:meth:`update` with the position as floats [m]."""
-        s = self.path.closest_xy(px, py, self.s_m, self.s_m + self.window_m)[0]
-        self.s_m = max(self.s_m, s)
-        n = len(self._vertex_s)
-        while self.visited < n and self.s_m >= self._vertex_s[self.visited] - self.tolerance_m:
-            self.visited += 1
-        if self.visited == n:
-            # np.linalg.norm of the 2-vector (its dot product, as numpy evaluates it).
-            d = np.array([px - self.path._end_x, py - self.path._end_y])
-            if math.sqrt(d.dot(d)) <= self.tolerance_m:
-                self.done = True
+        self.look_ahead_xy(px, py, 0.0)
         return self.s_m
+
+    def look_ahead_xy(self, px: float, py: float, lookahead_m: float) -> tuple[float, float]:
+        """:meth:`update_xy`, then the path point ``lookahead_m`` ahead of the new progress (x, y) [m].
+
+        One kernel call (:func:`_track`) for both; the path's geometry is read from its tables.
+        """
+        path = self.path
+        s_m, visited, done, tx, ty = _track(px, py, self.s_m, self.window_m, self.tolerance_m, path._segment_table,
+                                            path._s, self.visited, path._end_x, path._end_y, path._length,
+                                            lookahead_m)
+        self.s_m, self.visited = s_m, visited
+        if done:
+            self.done = True
+        return tx, ty
 
     @property
     def remaining_m(self) -> float:
         return self.path._length - self.s_m
+
+
+@kernel
+def _closest(px: float, py: float, segments: np.ndarray, s: np.ndarray, length: float, s_min_m: float,
+             s_max_m: float) -> tuple[float, float, float, float]:
+    """:meth:`TaskPath.closest_xy` on the path's tables: ``(s_m, x_m, y_m, distance_m)``, the same arithmetic."""
+    s_hi = min(s_max_m, length)
+    s_lo = max(s_min_m, 0.0)
+    s_lo = min(s_lo, s_hi)
+    n = segments.shape[0]
+    k0 = 1
+    while k0 < s.shape[0] and s[k0] < s_lo:  # bisect_left(s, s_lo, 1)
+        k0 += 1
+    found = False
+    b_s, b_x, b_y, b_d = 0.0, 0.0, 0.0, math.inf
+    for k in range(k0 - 1, n):
+        if s[k] > s_hi:
+            break
+        c_s, c_x, c_y, c_d = _candidate(segments, k, px, py, s_lo, s_hi)
+        if c_d != c_d:  # NaN: argmin takes the first one
+            return c_s, c_x, c_y, c_d
+        if not found or c_d < b_d:
+            b_s, b_x, b_y, b_d = c_s, c_x, c_y, c_d
+            found = True
+    if not found or b_d == math.inf:
+        c_s, c_x, c_y, c_d = _candidate(segments, 0, px, py, s_lo, s_hi)
+        if s[1] >= s_lo and s[0] <= s_hi:
+            return c_s, c_x, c_y, c_d
+        return c_s, c_x, c_y, math.inf
+    return b_s, b_x, b_y, b_d
+
+
+@kernel
+def _candidate(segments: np.ndarray, k: int, px: float, py: float, s_lo: float,
+               s_hi: float) -> tuple[float, float, float, float]:
+    """:meth:`TaskPath._candidate` on the segment table."""
+    x0, y0, sx, sy = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3]
+    seg_len, seg_len_sq, s0, s1 = segments[k, 4], segments[k, 5], segments[k, 6], segments[k, 7]
+    u = ((px - x0) * sx + (py - y0) * sy) / seg_len_sq
+    s_c = s0 + min(max(u, 0.0), 1.0) * seg_len
+    s_c = min(max(s_c, max(s0, s_lo)), min(s1, s_hi))
+    u_c = (s_c - s0) / seg_len
+    qx, qy = x0 + u_c * sx, y0 + u_c * sy
+    dx, dy = qx - px, qy - py
+    return s_c, qx, qy, math.sqrt(dx * dx + dy * dy)
+
+
+@kernel
+def _point_at(segments: np.ndarray, s: np.ndarray, length: float, s_m: float) -> tuple[float, float]:
+    """:meth:`TaskPath.point_at_xy` on the path's tables."""
+    s_c = min(max(s_m, 0.0), length)
+    i = 0
+    while i < s.shape[0] and s[i] <= s_c:  # bisect_right(s, s_c)
+        i += 1
+    k = min(i - 1, segments.shape[0] - 1)
+    u = (s_c - segments[k, 6]) / segments[k, 4]
+    return segments[k, 0] + u * segments[k, 2], segments[k, 1] + u * segments[k, 3]
+
+
+@kernel
+def _track(px: float, py: float, s_m: float, window_m: float, tol: float, segments: np.ndarray, s: np.ndarray,
+           visited: int, end_x: float, end_y: float, length: float,
+           lookahead_m: float) -> tuple[float, int, bool, float, float]:
+    """One :class:`PathTracker` update and the point ``lookahead_m`` ahead: (s_m, visited, done, x, y)."""
+    s_new = _closest(px, py, segments, s, length, s_m, s_m + window_m)[0]
+    s_m = max(s_m, s_new)
+    n = s.shape[0]
+    while visited < n and s_m >= s[visited] - tol:
+        visited += 1
+    done = False
+    if visited == n:
+        dx, dy = px - end_x, py - end_y
+        done = math.sqrt(dx * dx + dy * dy) <= tol
+    tx, ty = _point_at(segments, s, length, s_m + lookahead_m)
+    return s_m, visited, done, tx, ty
 
 
 #: Arc-length bin of :class:`PathCoverage` [m] (a fraction of the 1e-4 m done tolerance).

@@ -96,6 +96,15 @@ class NormalDraws:
         self._i = i + 1
         return self._buf[i]
 
+    def pair(self) -> tuple[float, float]:
+        """The next two draws (as two :meth:`next` calls)."""
+        i = self._i
+        buf = self._buf
+        if i + 2 <= len(buf):
+            self._i = i + 2
+            return buf[i], buf[i + 1]
+        return self.next(), self.next()
+
 
 @dataclass(frozen=True)
 class Percept:
@@ -121,6 +130,18 @@ class Percept:
     brightness: float
     tip_xy_m: np.ndarray
     has_image: bool
+
+
+_new_object = object.__new__
+_set_attribute = object.__setattr__
+
+
+def _percept(t_s: float, sharpness: float, brightness: float, tip_xy_m: np.ndarray, has_image: bool) -> Percept:
+    """``Percept(...)`` with every field given, without the frozen dataclass's per-field setattr."""
+    percept = _new_object(Percept)
+    _set_attribute(percept, "__dict__", {"t_s": t_s, "sharpness": sharpness, "brightness": brightness,
+                                         "tip_xy_m": tip_xy_m, "has_image": has_image})
+    return percept
 
 
 class Perception:
@@ -249,15 +270,14 @@ class Perception:
                     self._ou_steps.clear()  # an irregular clock: keep the memory bounded
                 self._ou_steps[dt] = step
             a, k = step
-            normal = self._normal.next
-            n0, n1 = normal(), normal()
+            n0, n1 = self._normal.pair()
             e0, e1 = self._pos_err
             self._pos_err = (a * e0 + k * n0, a * e1 + k * n1)
         self._last_t = t_s
         e0, e1 = self._pos_err
         tip_seen = np.array([tx + e0, ty + e1])
         sharp, bright, has = self._impression
-        self._line.push(t_s, Percept(t_s, sharp, bright, tip_seen, has))
+        self._line.push(t_s, _percept(t_s, sharp, bright, tip_seen, has))
 
     def percept(self, t_s: float) -> Percept | None:
         """What the operator perceives at ``t_s``: the scene as of ``t_s - reaction_delay_s``."""

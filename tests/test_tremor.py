@@ -79,18 +79,25 @@ def _single(tr: Tremor, t: float) -> tuple[np.ndarray, np.ndarray]:
     return a + b, av + bv
 
 
-def test_sample_on_a_clock_is_bitwise_a_single_evaluation() -> None:
-    """Samples served from the vectorised look-ahead equal single evaluations bit for bit."""
+def test_sample_on_a_clock_is_a_single_evaluation_to_rounding() -> None:
+    """Samples served from the look-ahead (phasors rotated along the clock) equal single
+    evaluations to ~1e-14 of the amplitude; times off the clock are single evaluations, bit for bit."""
     tr, ref = _tremor(11), _tremor(11)
     times = [k / 600 for k in range(0, 3000, 3)] + [k / 200 for k in range(700, 900)]  # a clock, then a jump
     times += [0.3, 0.3, 12.345, 7.0, 1e5, 1e5 + 1e-12] + [k / 60 for k in range(50)]  # irregular and repeated
+    scale = 1e-6 * (OperatorConfig().tremor_um + OperatorConfig().drift_um)  # the displacement's size [m]
     served = 0
     out = []
     for t in times:
-        served += float(t) in tr._ahead_times[tr._next:]
+        ahead = float(t) in tr._ahead_times[tr._next:]
+        served += ahead
         d, v = tr.sample(t)
         d_ref, v_ref = _single(ref, t)
-        assert d.tobytes() == d_ref.tobytes() and v.tobytes() == v_ref.tobytes(), t
+        if ahead:
+            assert np.max(np.abs(d - d_ref)) <= 1e-12 * scale, t
+            assert np.max(np.abs(v - v_ref)) <= 1e-12 * scale * 2 * np.pi * 12.0, t  # (velocity: x the band's top)
+        else:
+            assert d.tobytes() == d_ref.tobytes() and v.tobytes() == v_ref.tobytes(), t
         out.append(d)
     assert served > 0.9 * 1200  # the regular stretches are served ahead
     # Every sample is its own array: changing one changes no other.

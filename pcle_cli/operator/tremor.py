@@ -77,6 +77,7 @@ class Tremor:
         self._ahead_v = np.zeros((PREFETCH_SAMPLES, 3))
         self._ahead_times: list[float] = []
         self._next = 0
+        self._rate = 1
         self._last_t: float | None = None
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -145,7 +146,8 @@ class Tremor:
             self._evaluate(one, d, v)
             return d[0], v[0]
         self._ahead_t[:] = times
-        self._evaluate(self._ahead_t, self._ahead_d, self._ahead_v)
+        _tremor_clock(self._ahead_t, 1.0 / self._rate, self._w, self._ph, self._wm, self._phm, self._a, self._dm,
+                      self._f, self._wd, self._phd, self._ad, self._adw, self._ahead_d, self._ahead_v)
         self._ahead_times = times.tolist()
         self._next = 1
         return self._ahead_d[0].copy(), self._ahead_v[0].copy()
@@ -166,6 +168,7 @@ class Tremor:
         if rate < 1 or k / rate != t or (k - 1) / rate != last:
             return None
         times = np.arange(k, k + PREFETCH_SAMPLES) / rate  # each as k / rate, correctly rounded
+        self._rate = rate
         return times if times[0] == t else None  # (not so for huge k: no look-ahead then)
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -239,5 +242,77 @@ def _tremor_samples(times: np.ndarray, w: np.ndarray, ph: np.ndarray, wm: np.nda
                 argd = wd[ax, c] * t + phd[ax, c]
                 dr[c] = ad[ax, c] * math.sin(argd)
                 dr_v[c] = adw[ax, c] * math.cos(argd)
+            out_d[k, ax] = _pairwise_row(tr) + _pairwise_row(dr)
+            out_v[k, ax] = _pairwise_row(tr_v) + _pairwise_row(dr_v)
+
+
+@kernel
+def _tremor_clock(times: np.ndarray, dt_s: float, w: np.ndarray, ph: np.ndarray, wm: np.ndarray, phm: np.ndarray,
+                  a: np.ndarray, dm: np.ndarray, f: np.ndarray, wd: np.ndarray, phd: np.ndarray,
+                  ad: np.ndarray, adw: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
+    """:func:`_tremor_samples` on a regular clock ``times[k] = times[0] + k dt_s`` (k / rate).
+
+    The sines and cosines of the first time are evaluated, those of the next ones by rotating
+    each line's phasor by its angle per step (``w dt``), so a block of T samples costs two
+    evaluations of the trigonometric functions instead of T. The rotation's rounding grows by
+    about one ulp per step: over a block (``PREFETCH_SAMPLES``) the values agree with the
+    direct evaluation to ~1e-14 of the amplitude, below the direct formula's own rounding of
+    its phase ``w t + phase`` (|w t| x 1e-16 rad).
+    """
+    n_tr = w.shape[1]
+    n_dr = wd.shape[1]
+    sa = np.empty((3, n_tr))
+    ca = np.empty((3, n_tr))
+    sm = np.empty((3, n_tr))
+    cm = np.empty((3, n_tr))
+    ra_s = np.empty((3, n_tr))
+    ra_c = np.empty((3, n_tr))
+    rm_s = np.empty((3, n_tr))
+    rm_c = np.empty((3, n_tr))
+    sd = np.empty((3, n_dr))
+    cd = np.empty((3, n_dr))
+    rd_s = np.empty((3, n_dr))
+    rd_c = np.empty((3, n_dr))
+    tr = np.empty(n_tr)
+    tr_v = np.empty(n_tr)
+    dr = np.empty(n_dr)
+    dr_v = np.empty(n_dr)
+    pi = np.pi
+    t0 = times[0]
+    for ax in range(3):
+        for c in range(n_tr):
+            arg = w[ax, c] * t0 + ph[ax, c]
+            marg = wm[ax, c] * t0 + phm[ax, c]
+            sa[ax, c], ca[ax, c] = math.sin(arg), math.cos(arg)
+            sm[ax, c], cm[ax, c] = math.sin(marg), math.cos(marg)
+            ra_s[ax, c], ra_c[ax, c] = math.sin(w[ax, c] * dt_s), math.cos(w[ax, c] * dt_s)
+            rm_s[ax, c], rm_c[ax, c] = math.sin(wm[ax, c] * dt_s), math.cos(wm[ax, c] * dt_s)
+        for c in range(n_dr):
+            argd = wd[ax, c] * t0 + phd[ax, c]
+            sd[ax, c], cd[ax, c] = math.sin(argd), math.cos(argd)
+            rd_s[ax, c], rd_c[ax, c] = math.sin(wd[ax, c] * dt_s), math.cos(wd[ax, c] * dt_s)
+    for k in range(times.shape[0]):
+        if k > 0:
+            for ax in range(3):
+                for c in range(n_tr):
+                    s_, c_ = sa[ax, c], ca[ax, c]
+                    sa[ax, c] = s_ * ra_c[ax, c] + c_ * ra_s[ax, c]
+                    ca[ax, c] = c_ * ra_c[ax, c] - s_ * ra_s[ax, c]
+                    s_, c_ = sm[ax, c], cm[ax, c]
+                    sm[ax, c] = s_ * rm_c[ax, c] + c_ * rm_s[ax, c]
+                    cm[ax, c] = c_ * rm_c[ax, c] - s_ * rm_s[ax, c]
+                for c in range(n_dr):
+                    s_, c_ = sd[ax, c], cd[ax, c]
+                    sd[ax, c] = s_ * rd_c[ax, c] + c_ * rd_s[ax, c]
+                    cd[ax, c] = c_ * rd_c[ax, c] - s_ * rd_s[ax, c]
+        for ax in range(3):
+            for c in range(n_tr):
+                env = a[ax, c] * (1 + MODULATION_DEPTH * sm[ax, c])
+                denv = dm[ax, c] * cm[ax, c]
+                tr[c] = env * sa[ax, c]
+                tr_v[c] = denv * sa[ax, c] + env * 2 * pi * f[ax, c] * ca[ax, c]
+            for c in range(n_dr):
+                dr[c] = ad[ax, c] * sd[ax, c]
+                dr_v[c] = adw[ax, c] * cd[ax, c]
             out_d[k, ax] = _pairwise_row(tr) + _pairwise_row(dr)
             out_v[k, ax] = _pairwise_row(tr_v) + _pairwise_row(dr_v)

@@ -352,6 +352,8 @@ def _track(px: float, py: float, s_m: float, window_m: float, tol: float, segmen
 
 #: Arc-length bin of :class:`PathCoverage` [m] (a fraction of the 1e-4 m done tolerance).
 COVERAGE_BIN_M = 5e-6
+#: Positions :meth:`PathCoverage.add_xy` keeps before counting them in one kernel call.
+COVERAGE_PENDING = 256
 
 
 class PathCoverage:
@@ -376,16 +378,29 @@ class PathCoverage:
         self._bin_m = path.length_m / self._n
         self._covered = np.zeros(self._n, dtype=np.uint8)
         self._count = 0
-        self.complete = False
+        self._complete = False
+        #: Positions given to :meth:`add_xy` and not yet counted (x, y, x, y, ...) [m].
+        self._pending: list[float] = []
+
+    @property
+    def complete(self) -> bool:
+        """Every bin covered, with the lens back within ``tolerance_m`` of the path's end."""
+        if self._pending:
+            self._flush()
+        return self._complete
 
     @property
     def fraction(self) -> float:
         """Covered share of the path's arc length, in [0, 1]."""
+        if self._pending:
+            self._flush()
         return self._count / self._n
 
     @property
     def covered_m(self) -> float:
         """Covered arc length [m]."""
+        if self._pending:
+            self._flush()
         return self._count * self._bin_m
 
     def update(self, p_xy_m: np.ndarray) -> float:
@@ -395,41 +410,64 @@ class PathCoverage:
 
     def update_xy(self, px: float, py: float) -> float:
         """:meth:`update` on floats."""
-        tol = self.tolerance_m
-        self._count += _cover(px, py, self.path._segment_table, tol, self._bin_m, self._covered)
-        if self._count == self._n and not self.complete:
-            ex, ey = px - self.path._end_x, py - self.path._end_y
-            self.complete = ex * ex + ey * ey <= tol * tol
+        self.add_xy(px, py)
         return self.fraction
+
+    def add_xy(self, px: float, py: float) -> None:
+        """Add the lens position (x, y) [m] without reading the coverage back.
+
+        The positions are counted in order, ``COVERAGE_PENDING`` at a time in one kernel call
+        or as soon as :attr:`fraction`, :attr:`covered_m` or :attr:`complete` is read: the same
+        coverage as :meth:`update_xy` at every position, for a loop that reads it rarely.
+        """
+        pending = self._pending
+        pending.append(px)
+        pending.append(py)
+        if len(pending) >= 2 * COVERAGE_PENDING:
+            self._flush()
+
+    def _flush(self) -> None:
+        path = self.path
+        self._count, self._complete = _cover(np.array(self._pending), path._segment_table, self.tolerance_m,
+                                             self._bin_m, self._covered, self._count, self._complete,
+                                             path._end_x, path._end_y)
+        self._pending.clear()
 
 
 @kernel
-def _cover(px: float, py: float, segments: np.ndarray, tol: float, bin_m: float, covered: np.ndarray) -> int:
-    """Mark the bins of ``covered`` within ``tol`` of (px, py) on each segment; return how many are new.
+def _cover(points_xy: np.ndarray, segments: np.ndarray, tol: float, bin_m: float, covered: np.ndarray, count: int,
+           complete: bool, end_x: float, end_y: float) -> tuple[int, bool]:
+    """Count the positions ``points_xy`` (x, y, x, y, ...) in order: mark the bins of ``covered`` within
+    ``tol`` of each on each segment; return the new count of covered bins and completeness.
 
     ``segments`` rows are (x0, y0, dx, dy, length, length^2, s_start, s_end) (``TaskPath._segments``).
     """
     tol2 = tol * tol
     n = covered.shape[0]
-    new = 0
-    for k in range(segments.shape[0]):
-        x0, y0, sx, sy, seg_len, s0 = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3], segments[k, 4], segments[k, 6]
-        dx, dy = px - x0, py - y0
-        u = (dx * sx + dy * sy) / seg_len  # along the segment [m]
-        if u < -tol or u > seg_len + tol:
-            continue
-        h2 = dx * dx + dy * dy - u * u  # squared distance from the segment's line
-        if h2 > tol2:
-            continue
-        half = math.sqrt(max(tol2 - h2, 0.0))
-        lo, hi = s0 + max(u - half, 0.0), s0 + min(u + half, seg_len)
-        i0 = max(0, math.ceil(lo / bin_m - 0.5))
-        i1 = min(n - 1, math.floor(hi / bin_m - 0.5))
-        for i in range(i0, i1 + 1):
-            if covered[i] == 0:
-                covered[i] = 1
-                new += 1
-    return new
+    for m in range(points_xy.shape[0] // 2):
+        px, py = points_xy[2 * m], points_xy[2 * m + 1]
+        for k in range(segments.shape[0]):
+            x0, y0, sx, sy = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3]
+            seg_len, s0 = segments[k, 4], segments[k, 6]
+            dx, dy = px - x0, py - y0
+            u = (dx * sx + dy * sy) / seg_len  # along the segment [m]
+            if u < -tol or u > seg_len + tol:
+                continue
+            h2 = dx * dx + dy * dy - u * u  # squared distance from the segment's line
+            if h2 > tol2:
+                continue
+            half = math.sqrt(max(tol2 - h2, 0.0))
+            lo, hi = s0 + max(u - half, 0.0), s0 + min(u + half, seg_len)
+            i0 = max(0, math.ceil(lo / bin_m - 0.5))
+            i1 = min(n - 1, math.floor(hi / bin_m - 0.5))
+            for i in range(i0, i1 + 1):
+                if covered[i] == 0:
+                    covered[i] = 1
+                    count += 1
+        if count == n and not complete:
+            ex, ey = px - end_x, py - end_y
+            complete = ex * ex + ey * ey <= tol2
+    return count, complete
 
 
 def read_waypoints_mm(path: str | Path) -> np.ndarray:

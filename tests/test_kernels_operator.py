@@ -1,0 +1,145 @@
+"""The operator's kernels against the formulas they replace (vision, tremor, path tracking, coverage)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from pcle_cli.operator.model import HandIntent, MotorNoise, _intent
+from pcle_cli.operator.path import TaskPath
+from pcle_cli.operator.tremor import PREFETCH_SAMPLES, Tremor, _tremor_clock, _tremor_samples
+from pcle_cli.operator.vision import LUMINANCE_FLOOR, NormalisedBlur, VisibleContrast
+from pcle_cli.profile import OperatorConfig
+
+FIELD_DEG = 14.0
+
+
+def _reference_power(model: NormalisedBlur | VisibleContrast, image: np.ndarray) -> np.ndarray:
+    """The weighted power as numpy wrote it before the kernels (crop, mean, contrast, window, rfft2)."""
+    img = np.asarray(image, dtype=np.float64)
+    model.weighted_power(image)  # (prepares the tables for this shape)
+    h, w = model._shape
+    top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
+    img = img[top:top + h, left:left + w]
+    mean = float(img.mean())
+    c = (img - mean) / max(mean, LUMINANCE_FLOOR)
+    spec = np.fft.rfft2(c * model._window)
+    return (spec.real**2 + spec.imag**2) * (model._weight * model._norm)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_vision_kernels_give_the_numpy_percept_to_rounding(dtype) -> None:
+    rng = np.random.default_rng(0)
+    blur = NormalisedBlur(FIELD_DEG, 2.5, 0.01)
+    contrast = VisibleContrast(FIELD_DEG)
+    for sigma in (0.5, 1.0, 3.0):
+        frame = (0.1 + 0.05 * gaussian_filter(rng.random((181, 181)), sigma, mode="wrap")).astype(dtype)
+        ref = _reference_power(blur, frame)
+        fine, coarse = float(np.sum(ref[blur._fine])), float(np.sum(ref[blur._coarse]))
+        got_fine, got_coarse = blur.energies(frame)
+        assert got_fine == pytest.approx(fine, rel=1e-12) and got_coarse == pytest.approx(coarse, rel=1e-12)
+        np.testing.assert_allclose(blur.weighted_power(frame), ref, rtol=1e-12, atol=1e-13 * ref.max())
+        ref_c = _reference_power(contrast, frame)
+        assert contrast(frame) == pytest.approx(math.sqrt(float(np.sum(ref_c))), rel=1e-12)
+    # A different frame size re-prepares the tables (no stale buffers).
+    small = rng.random((64, 50)).astype(dtype)
+    ref = _reference_power(blur, small)
+    assert blur.energies(small)[0] == pytest.approx(float(np.sum(ref[blur._fine])), rel=1e-12)
+
+
+def test_tremor_clock_block_follows_the_direct_evaluation() -> None:
+    tr = Tremor(OperatorConfig(), np.random.default_rng(4))
+    args = (tr._w, tr._ph, tr._wm, tr._phm, tr._a, tr._dm, tr._f, tr._wd, tr._phd, tr._ad, tr._adw)
+    scale = 1e-6 * (OperatorConfig().tremor_um + OperatorConfig().drift_um)
+    for k0 in (0, 123, 1600, 20000):
+        times = np.arange(k0, k0 + PREFETCH_SAMPLES) / 200
+        d, v, d_ref, v_ref = (np.zeros((PREFETCH_SAMPLES, 3)) for _ in range(4))
+        _tremor_clock(times, 1 / 200, *args, d, v)
+        _tremor_samples(times, *args, d_ref, v_ref)
+        assert d[0].tobytes() == d_ref[0].tobytes()  # the block's first sample is the direct one
+        # Rounding of the rotation plus that of the direct formula's phase (|w t| eps): ~1e-13 at 100 s.
+        assert np.max(np.abs(d - d_ref)) <= 1e-12 * scale
+        assert np.max(np.abs(v - v_ref)) <= 1e-12 * scale * 2 * np.pi * 12
+        parts = tr._parts(times)
+        np.testing.assert_array_equal(d_ref, parts[0] + parts[2])  # the direct kernel is numpy's formula
+
+
+def _tracker_reference(path: TaskPath, tol: float, window: float, points: list[tuple[float, float]]):
+    """PathTracker.update_xy as written in Python before the kernel: (s_m, visited, done) after each point."""
+    s_m, visited, done = 0.0, 1, False
+    vertex_s = path.point_s_m.tolist()
+    out = []
+    for px, py in points:
+        s = path.closest_xy(px, py, s_m, s_m + window)[0]
+        s_m = max(s_m, s)
+        while visited < len(vertex_s) and s_m >= vertex_s[visited] - tol:
+            visited += 1
+        if visited == len(vertex_s):
+            ex, ey = px - path._end_x, py - path._end_y
+            if math.sqrt(ex * ex + ey * ey) <= tol:
+                done = True
+        out.append((s_m, visited, done))
+    return out
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_tracker_kernel_is_the_python_tracker(closed) -> None:
+    rng = np.random.default_rng(1)
+    path = TaskPath(np.array([[0.0, 0.0], [2e-3, 0.0], [2e-3, 1.5e-3], [0.5e-3, 2e-3]]), closed=closed)
+    # Walk the path with noise, slowly enough for the tracker's window.
+    s_walk = np.linspace(0.0, path.length_m, 900)
+    points = [tuple((path.point_at(s) + rng.normal(0.0, 3e-5, 2)).tolist()) for s in s_walk]
+    points += [tuple(path.end_xy_m.tolist())] * 3
+    tracker = path.tracker(1e-4)
+    ref = _tracker_reference(path, 1e-4, tracker.window_m, points)
+    for (px, py), (s_ref, visited_ref, done_ref) in zip(points, ref):
+        tx, ty = tracker.look_ahead_xy(px, py, 5e-4)
+        assert (tracker.s_m, tracker.visited, tracker.done) == (s_ref, visited_ref, done_ref)
+        assert (tx, ty) == path.point_at_xy(s_ref + 5e-4)
+    assert tracker.done
+
+
+def test_coverage_in_batches_is_the_coverage_point_by_point() -> None:
+    rng = np.random.default_rng(2)
+    path = TaskPath.triangle(np.zeros(2), 1e-3)
+    one, batched = path.coverage(1e-4), path.coverage(1e-4)
+    s_walk = np.linspace(0.0, path.length_m, 1500)
+    points = [(path.point_at(s) + rng.normal(0.0, 4e-5, 2)).tolist() for s in s_walk]
+    points += [path.end_xy_m.tolist()] * 2
+    fractions = []
+    for k, (px, py) in enumerate(points):
+        fractions.append(one.update_xy(px, py))
+        batched.add_xy(px, py)
+        if k % 397 == 0:  # reads in between flush the pending positions
+            assert batched.fraction == fractions[-1] and batched.complete == one.complete
+    assert batched.fraction == one.fraction and batched.covered_m == one.covered_m
+    assert one.complete and batched.complete
+    assert fractions == sorted(fractions)
+
+
+def test_motor_noise_blocks_are_the_generators_stream() -> None:
+    """Block draws give exactly the OU update with three fresh draws per step."""
+    rng = np.random.default_rng(5)
+    noise = MotorNoise(0.05, np.random.default_rng(5))
+    x = rng.standard_normal(3)
+    t_prev = 0.0
+    assert noise.sample(0.0).tobytes() == x.tobytes()
+    for k in range(1, 2500):
+        t = k / 200
+        a = math.exp(-(t - t_prev) / 0.05)
+        x = a * x + math.sqrt(1.0 - a * a) * rng.standard_normal(3)
+        t_prev = t
+        assert noise.sample(t).tobytes() == x.tobytes()
+
+
+def test_fast_intent_is_the_dataclass() -> None:
+    z = np.arange(3.0)
+    fields = (0.5, z, z + 1, z + 2, z + 3, True, False, "track", "climb", 1e-3, 1.1, z + 4)
+    fast, slow = _intent(*fields), HandIntent(*fields)
+    assert type(fast) is HandIntent and repr(fast) == repr(slow)
+    np.testing.assert_array_equal(fast.velocity_m_s, slow.velocity_m_s)
+    with pytest.raises(AttributeError):
+        fast.phase = "done"  # still frozen

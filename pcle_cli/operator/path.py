@@ -381,6 +381,7 @@ class PathCoverage:
         self._complete = False
         #: Positions given to :meth:`add_xy` and not yet counted (x, y, x, y, ...) [m].
         self._pending: list[float] = []
+        self._one = np.zeros(2)  # update_xy's position, for the kernel
 
     @property
     def complete(self) -> bool:
@@ -410,8 +411,14 @@ class PathCoverage:
 
     def update_xy(self, px: float, py: float) -> float:
         """:meth:`update` on floats."""
-        self.add_xy(px, py)
-        return self.fraction
+        if self._pending:
+            self._flush()
+        one = self._one
+        one[0], one[1] = px, py
+        path = self.path
+        self._count, self._complete = _cover(one, path._segment_table, self.tolerance_m, self._bin_m, self._covered,
+                                             self._count, self._complete, path._end_x, path._end_y)
+        return self._count / self._n
 
     def add_xy(self, px: float, py: float) -> None:
         """Add the lens position (x, y) [m] without reading the coverage back.

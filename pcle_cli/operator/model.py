@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from pcle_cli.operator.path import PathTracker, TaskPath
+from pcle_cli.jit import kernel
+from pcle_cli.operator.path import PathTracker, TaskPath, _track
 from pcle_cli.operator.perception import Percept, Perception
 from pcle_cli.operator.tremor import Tremor
 from pcle_cli.profile import OperatorConfig
@@ -131,31 +132,31 @@ class MotorNoise:
     """Unit 3-axis Ornstein-Uhlenbeck noise (stationary SD 1, correlation time ``tau_s``).
 
     The generator's standard normals are taken ``MOTOR_NORMAL_BLOCK`` at a time (the same
-    sequence as three draws per update: :class:`~pcle_cli.operator.perception.NormalDraws`).
+    sequence as three draws per update: :class:`~pcle_cli.operator.perception.NormalDraws`);
+    the state (x, y, z, time of the last sample, next draw) is one array that the operator's
+    tick kernel updates too (:func:`_motor_step`).
     """
 
     def __init__(self, tau_s: float, rng: np.random.Generator) -> None:
         self.tau_s = float(tau_s)
         self._rng = rng
-        self._x0, self._x1, self._x2 = rng.standard_normal(3).tolist()
-        self._t: float | None = None
-        self._normals: list[float] = []
-        self._i = 0
+        x0, x1, x2 = rng.standard_normal(3).tolist()
+        self._state = np.array([x0, x1, x2, math.nan, 0.0])
+        self._normals = np.zeros(0)
+
+    def _ensure_draws(self) -> None:
+        """At least the three draws of the next update in ``_normals`` (unused ones first)."""
+        i = int(self._state[4])
+        if i + 3 > self._normals.shape[0]:
+            self._normals = np.concatenate([self._normals[i:], self._rng.standard_normal(MOTOR_NORMAL_BLOCK)])
+            self._state[4] = 0.0
 
     def sample(self, t_s: float) -> np.ndarray:
         """The noise at ``t_s`` (non-decreasing times; the exact OU update between them)."""
-        if self._t is not None and t_s > self._t:
-            a = math.exp(-(t_s - self._t) / self.tau_s)
-            k = math.sqrt(1.0 - a * a)
-            i = self._i
-            if i + 3 > len(self._normals):
-                self._normals = self._normals[i:] + self._rng.standard_normal(MOTOR_NORMAL_BLOCK).tolist()
-                i = 0
-            n0, n1, n2 = self._normals[i:i + 3]
-            self._i = i + 3
-            self._x0, self._x1, self._x2 = a * self._x0 + k * n0, a * self._x1 + k * n1, a * self._x2 + k * n2
-        self._t = float(t_s)
-        return np.array((self._x0, self._x1, self._x2))
+        self._ensure_draws()
+        out = np.empty(3)
+        _motor_step(float(t_s), self._state, self._normals, self.tau_s, out)
+        return out
 
 
 class Operator:
@@ -183,11 +184,16 @@ class Operator:
         self.motor = MotorNoise(cfg.motor_noise_tau_s, rng_motor)
         self.tracker: PathTracker = path.tracker(tolerance_m)
         self.tolerance_m = float(tolerance_m)
-        self.phase = "wait"
-        # Lateral state.
-        self._poor_since: float | None = None
+        #: The tick kernel's state: running sharpness, start of the current crawl (patience) and
+        #: phase (NaN: none yet), updated in place (see _ST_*).
+        self._st = np.array([math.nan, math.nan, float(_WAIT)])
+        tracker = self.tracker
+        #: The tick kernel's parameters, fixed at setup (see _P_*).
+        self._prm = np.array([cfg.speed_mm_s, cfg.patience_fraction, cfg.patience_s, cfg.lookahead_mm, self.tolerance_m,
+                              cfg.hand_gain_error, cfg.gain_adaptation_tau_s, *path.start_xy_m.tolist(),
+                              tracker.window_m, tracker.tolerance_m, path._end_x, path._end_y, path._length,
+                              self.motor.tau_s])
         # Axial state.
-        self._sharp: float | None = None
         self._t_last: float | None = None
         self._mode = "idle"
         self._dir = -1.0  # -1 advance (towards the tissue), +1 retract
@@ -205,8 +211,6 @@ class Operator:
         self.focus_brightness = cfg.brightness_focus
         #: Its "sharp enough" and "poor" levels of perceived sharpness (learned: familiarise()).
         self.sharp_good, self.sharp_poor = self._levels(self.perception.vision.prior_best)
-        self._start_xy_m = path.start_xy_m
-        self._start_x, self._start_y = self._start_xy_m.tolist()
 
     # ------------------------------------------------------------------ loop helpers
 
@@ -248,89 +252,58 @@ class Operator:
 
     @property
     def done(self) -> bool:
-        return self.phase == "done"
+        return self._st[_ST_PHASE] == _DONE
+
+    @property
+    def phase(self) -> str:
+        """``"wait"`` (nothing perceived yet), ``"approach"`` (to the start), ``"track"`` or ``"done"``."""
+        return _PHASES[int(self._st[_ST_PHASE])]
+
+    @phase.setter
+    def phase(self, value: str) -> None:
+        self._st[_ST_PHASE] = _PHASES.index(value)
 
     # ------------------------------------------------------------------ the decision
 
     def act(self, t_s: float, percept: Percept | None) -> HandIntent:
-        """The hand's intent at ``t_s`` given the (already delayed) percept."""
-        trem, trem_v = self.tremor.sample(t_s)
-        gain = 1.0 + self.cfg.hand_gain_error * math.exp(-max(t_s, 0.0) / self.cfg.gain_adaptation_tau_s)
-        noise = self.motor.sample(t_s)
-        if self._t_last is not None and t_s > self._t_last:
-            self._z_m += self._v_ax_cmd * (t_s - self._t_last)  # the axial command it held since then
+        """The hand's intent at ``t_s`` given the (already delayed) percept.
+
+        The per-tick arithmetic (tremor sample, gain, motor noise, running sharpness, speed with
+        patience, approach and path pursuit) is one kernel call, :func:`_act`; the axial
+        decision (:meth:`_axial`, a state machine) stays here.
+        """
+        tremor, motor, tracker = self.tremor, self.motor, self.tracker
+        row = tremor._row(float(t_s))
+        motor._ensure_draws()
+        t_last = self._t_last
+        if t_last is not None and t_s > t_last:
+            self._z_m += self._v_ax_cmd * (t_s - t_last)  # the axial command it held since then
+        out = np.empty((5, 3))  # lateral velocity, (unused), tremor, its velocity, motor noise
+        path = self.path
         if percept is None:
+            _, gain, _ = _act(t_s, math.nan if t_last is None else t_last, False, 0.0, 0.0, 0.0, self.sharp_good,
+                              self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table, path._s,
+                              tremor._ahead_d, tremor._ahead_v, row, motor._state, motor._normals, out)
             self._t_last = t_s
-            return _intent(t_s, np.zeros(3), np.zeros(3), trem, trem_v, True, False, "wait", "idle", 0.0, gain, noise)
-        sharp = self._update_sharpness(t_s, percept)
-        v_lat = self._lateral(t_s, percept, sharp)
-        v_ax = self._axial(t_s, percept, sharp) if self.phase != "done" else 0.0
+            return _intent(t_s, np.zeros(3), np.zeros(3), out[2], out[3], True, False, "wait", "idle", 0.0, gain,
+                           out[4])
+        px, py = percept.tip_xy_m.tolist()
+        sharp, gain, phase = _act(t_s, math.nan if t_last is None else t_last, True, percept.sharpness, px, py,
+                                  self.sharp_good, self.sharp_poor, self._st, self._prm, tracker._state,
+                                  path._segment_table, path._s, tremor._ahead_d, tremor._ahead_v, row, motor._state,
+                                  motor._normals, out)
+        done = phase == _DONE
+        v_ax = 0.0 if done else self._axial(t_s, percept, sharp)
         self._v_ax_cmd = v_ax
         self._t_last = t_s
-        done = self.phase == "done"
         # v_ax * ASSUMED_NORMAL, component by component.
         v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
-        return _intent(t_s, v_lat, v_axial, trem, trem_v, not done, done, self.phase,
-                       self._mode if not done else "idle", self.tracker.s_m, gain, noise)
-
-    def _update_sharpness(self, t_s: float, percept: Percept) -> float:
-        s = percept.sharpness
-        if self._sharp is None or self._t_last is None:
-            self._sharp = s
-        else:
-            a = 1.0 - math.exp(-max(t_s - self._t_last, 0.0) / SHARPNESS_TAU_S)
-            self._sharp += a * (s - self._sharp)
-        return self._sharp
+        return _intent(t_s, out[0], v_axial, out[2], out[3], not done, done, _PHASES[phase],
+                       "idle" if done else self._mode, tracker.s_m, gain, out[4])
 
     def speed_factor(self, t_s: float, sharpness: float) -> float:
         """Fraction of ``speed_mm_s`` used at this perceived sharpness (with patience)."""
-        cfg = self.cfg
-        q = smoothstep((sharpness - self.sharp_poor) / (self.sharp_good - self.sharp_poor))
-        # Patience: crawling slower than patience_fraction (a poor image, or one that stays barely
-        # above the poor level, where the smoothstep is ~0) for patience_s, the operator moves on.
-        if q < cfg.patience_fraction:
-            if self._poor_since is None:
-                self._poor_since = t_s
-            if t_s - self._poor_since >= cfg.patience_s:
-                q = cfg.patience_fraction
-        else:
-            self._poor_since = None
-        return q
-
-    def _lateral(self, t_s: float, percept: Percept, sharp: float) -> np.ndarray:
-        cfg = self.cfg
-        p = percept.tip_xy_m
-        if self.phase == "wait":
-            self.phase = "approach"
-        if self.phase == "done":
-            return np.zeros(3)
-        speed = cfg.speed_mm_s * 1e-3 * self.speed_factor(t_s, sharp)
-        px, py = p.tolist()
-        if self.phase == "approach":
-            dx, dy = self._start_x - px, self._start_y - py
-            dist = math.sqrt(dx * dx + dy * dy)
-            if dist > self.tolerance_m:
-                return self._velocity_towards(dx, dy, dist, speed)
-            self.phase = "track"
-        tracker = self.tracker
-        lookahead = cfg.lookahead_mm * 1e-3
-        tx, ty = tracker.look_ahead_xy(px, py, lookahead)
-        if tracker.done:
-            self.phase = "done"
-            return np.zeros(3)
-        dx, dy = tx - px, ty - py
-        dist = math.sqrt(dx * dx + dy * dy)
-        if tracker.remaining_m < lookahead:
-            # Arriving: slow down in proportion to the distance left, never below a crawl.
-            speed *= max(dist / lookahead, 0.2)
-        return self._velocity_towards(dx, dy, dist, speed)
-
-    @staticmethod
-    def _velocity_towards(dx: float, dy: float, dist: float, speed: float) -> np.ndarray:
-        """Lateral velocity of magnitude ``speed`` along (dx, dy) of length ``dist`` (zero if ~0)."""
-        if dist > 1e-9:
-            return np.array([dx / dist * speed, dy / dist * speed, 0.0])
-        return np.zeros(3)
+        return _speed_factor(float(t_s), float(sharpness), self.sharp_poor, self.sharp_good, self._st, self._prm)
 
     def _axial(self, t_s: float, percept: Percept, sharp: float) -> float:
         """Signed axial speed along ``ASSUMED_NORMAL`` [m/s] (positive: retract)."""
@@ -446,6 +419,116 @@ class Operator:
             self._best = None
         else:
             self._best = max(self._best, mean)
+
+
+# ---------------------------------------------------------------------- the tick kernel
+
+#: Phases (the kernel's codes are their indices).
+_PHASES = ("wait", "approach", "track", "done")
+_WAIT, _APPROACH, _TRACK, _DONE = range(4)
+#: Slots of Operator._st: running sharpness, start of the current crawl (NaN: none), phase.
+_ST_SHARP, _ST_POOR_SINCE, _ST_PHASE = range(3)
+#: Slots of Operator._prm.
+(_P_SPEED_MM_S, _P_PATIENCE_FRACTION, _P_PATIENCE_S, _P_LOOKAHEAD_MM, _P_TOLERANCE_M, _P_GAIN_ERROR, _P_GAIN_TAU_S,
+ _P_START_X, _P_START_Y, _P_WINDOW_M, _P_TRACK_TOLERANCE_M, _P_END_X, _P_END_Y, _P_LENGTH_M, _P_MOTOR_TAU_S) = range(15)
+
+
+@kernel
+def _motor_step(t_s: float, state: np.ndarray, normals: np.ndarray, tau_s: float, out: np.ndarray) -> None:
+    """:class:`MotorNoise`'s exact OU update to ``t_s`` on its state array; the noise into ``out`` (3,)."""
+    t_prev = state[3]
+    if t_prev == t_prev and t_s > t_prev:
+        a = math.exp(-(t_s - t_prev) / tau_s)
+        k = math.sqrt(1.0 - a * a)
+        i = int(state[4])
+        for j in range(3):
+            state[j] = a * state[j] + k * normals[i + j]
+        state[4] = i + 3
+    state[3] = t_s
+    for j in range(3):
+        out[j] = state[j]
+
+
+@kernel
+def _speed_factor(t_s: float, sharpness: float, sharp_poor: float, sharp_good: float, st: np.ndarray,
+                  prm: np.ndarray) -> float:
+    """:meth:`Operator.speed_factor`: the smoothstep of sharpness between the levels, with patience."""
+    x = min(max((sharpness - sharp_poor) / (sharp_good - sharp_poor), 0.0), 1.0)
+    q = x * x * (3.0 - 2.0 * x)
+    # Patience: crawling slower than patience_fraction (a poor image, or one that stays barely
+    # above the poor level, where the smoothstep is ~0) for patience_s, the operator moves on.
+    if q < prm[_P_PATIENCE_FRACTION]:
+        if st[_ST_POOR_SINCE] != st[_ST_POOR_SINCE]:
+            st[_ST_POOR_SINCE] = t_s
+        if t_s - st[_ST_POOR_SINCE] >= prm[_P_PATIENCE_S]:
+            q = prm[_P_PATIENCE_FRACTION]
+    else:
+        st[_ST_POOR_SINCE] = math.nan
+    return q
+
+
+@kernel
+def _act(t_s: float, t_last: float, has_percept: bool, p_sharp: float, px: float, py: float, sharp_good: float,
+         sharp_poor: float, st: np.ndarray, prm: np.ndarray, track_state: np.ndarray, segments: np.ndarray,
+         s: np.ndarray, tremor_d: np.ndarray, tremor_v: np.ndarray, tremor_row: int, motor_state: np.ndarray,
+         motor_normals: np.ndarray, out: np.ndarray) -> tuple[float, float, int]:
+    """The per-tick arithmetic of :meth:`Operator.act`: ``(running sharpness, hand gain, phase)``.
+
+    ``out`` rows: 0 the lateral velocity (pure pursuit, or towards the start while
+    approaching), 2 and 3 the tremor sample (row ``tremor_row`` of the tremor's samples) and
+    its velocity, 4 the motor noise. ``st``, ``track_state`` and ``motor_state`` are updated
+    in place. Without a percept only the tremor, the gain and the noise are formed.
+    """
+    for j in range(3):
+        out[2, j] = tremor_d[tremor_row, j]
+        out[3, j] = tremor_v[tremor_row, j]
+        out[0, j] = 0.0
+        out[1, j] = 0.0
+    gain = 1.0 + prm[_P_GAIN_ERROR] * math.exp(-max(t_s, 0.0) / prm[_P_GAIN_TAU_S])
+    _motor_step(t_s, motor_state, motor_normals, prm[_P_MOTOR_TAU_S], out[4])
+    phase = int(st[_ST_PHASE])
+    if not has_percept:
+        return math.nan, gain, phase
+    # The running impression of sharpness (time constant SHARPNESS_TAU_S).
+    sharp = st[_ST_SHARP]
+    if sharp != sharp or t_last != t_last:
+        sharp = p_sharp
+    else:
+        a = 1.0 - math.exp(-max(t_s - t_last, 0.0) / SHARPNESS_TAU_S)
+        sharp += a * (p_sharp - sharp)
+    st[_ST_SHARP] = sharp
+    # Lateral: to the start, then pure pursuit of the look-ahead point.
+    if phase == _WAIT:
+        phase = _APPROACH
+    if phase != _DONE:
+        speed = prm[_P_SPEED_MM_S] * 1e-3 * _speed_factor(t_s, sharp, sharp_poor, sharp_good, st, prm)
+        dx, dy, dist = 0.0, 0.0, 0.0
+        moving = False
+        if phase == _APPROACH:
+            dx, dy = prm[_P_START_X] - px, prm[_P_START_Y] - py
+            dist = math.sqrt(dx * dx + dy * dy)
+            if dist > prm[_P_TOLERANCE_M]:
+                moving = True
+            else:
+                phase = _TRACK
+        if not moving:
+            lookahead = prm[_P_LOOKAHEAD_MM] * 1e-3
+            tx, ty = _track(px, py, track_state, prm[_P_WINDOW_M], prm[_P_TRACK_TOLERANCE_M], segments, s,
+                            prm[_P_END_X], prm[_P_END_Y], prm[_P_LENGTH_M], lookahead)
+            if track_state[2] != 0.0:
+                phase = _DONE
+            else:
+                dx, dy = tx - px, ty - py
+                dist = math.sqrt(dx * dx + dy * dy)
+                if prm[_P_LENGTH_M] - track_state[0] < lookahead:
+                    # Arriving: slow down in proportion to the distance left, never below a crawl.
+                    speed *= max(dist / lookahead, 0.2)
+                moving = True
+        if moving and dist > 1e-9:
+            out[0, 0] = dx / dist * speed
+            out[0, 1] = dy / dist * speed
+    st[_ST_PHASE] = phase
+    return sharp, gain, phase
 
 
 def _bench_operator_tick():

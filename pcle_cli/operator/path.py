@@ -242,9 +242,36 @@ class PathTracker:
         self.path = path
         self.tolerance_m = float(tolerance_m)
         self.window_m = max(float(window_m), 2.0 * self.tolerance_m)
-        self.s_m = 0.0
-        self.visited = 1  # the start point counts once tracking begins there
-        self.done = False
+        #: Progress [m], vertices visited (the start point counts once tracking begins there) and
+        #: done (0/1), in one array that the tracking kernel (:func:`_track`) updates in place.
+        self._state = np.array([0.0, 1.0, 0.0])
+
+    @property
+    def s_m(self) -> float:
+        """Progress along the path [m] (monotone)."""
+        return float(self._state[0])
+
+    @s_m.setter
+    def s_m(self, value: float) -> None:
+        self._state[0] = value
+
+    @property
+    def visited(self) -> int:
+        """Vertices visited so far, in order (the start counts)."""
+        return int(self._state[1])
+
+    @visited.setter
+    def visited(self, value: int) -> None:
+        self._state[1] = value
+
+    @property
+    def done(self) -> bool:
+        """Every vertex visited and the position within ``tolerance_m`` of the final point."""
+        return bool(self._state[2])
+
+    @done.setter
+    def done(self, value: bool) -> None:
+        self._state[2] = 1.0 if value else 0.0
 
     def update(self, p_xy_m: np.ndarray) -> float:
         """Advance with a new position; return the progress [m]."""
@@ -262,13 +289,8 @@ class PathTracker:
         One kernel call (:func:`_track`) for both; the path's geometry is read from its tables.
         """
         path = self.path
-        s_m, visited, done, tx, ty = _track(px, py, self.s_m, self.window_m, self.tolerance_m, path._segment_table,
-                                            path._s, self.visited, path._end_x, path._end_y, path._length,
-                                            lookahead_m)
-        self.s_m, self.visited = s_m, visited
-        if done:
-            self.done = True
-        return tx, ty
+        return _track(px, py, self._state, self.window_m, self.tolerance_m, path._segment_table, path._s,
+                      path._end_x, path._end_y, path._length, lookahead_m)
 
     @property
     def remaining_m(self) -> float:
@@ -333,21 +355,23 @@ def _point_at(segments: np.ndarray, s: np.ndarray, length: float, s_m: float) ->
 
 
 @kernel
-def _track(px: float, py: float, s_m: float, window_m: float, tol: float, segments: np.ndarray, s: np.ndarray,
-           visited: int, end_x: float, end_y: float, length: float,
-           lookahead_m: float) -> tuple[float, int, bool, float, float]:
-    """One :class:`PathTracker` update and the point ``lookahead_m`` ahead: (s_m, visited, done, x, y)."""
+def _track(px: float, py: float, state: np.ndarray, window_m: float, tol: float, segments: np.ndarray, s: np.ndarray,
+           end_x: float, end_y: float, length: float, lookahead_m: float) -> tuple[float, float]:
+    """One :class:`PathTracker` update of ``state`` (s_m, visited, done) in place; the point ``lookahead_m`` ahead."""
+    s_m = state[0]
     s_new = _closest(px, py, segments, s, length, s_m, s_m + window_m)[0]
     s_m = max(s_m, s_new)
+    visited = int(state[1])
     n = s.shape[0]
     while visited < n and s_m >= s[visited] - tol:
         visited += 1
-    done = False
     if visited == n:
         dx, dy = px - end_x, py - end_y
-        done = math.sqrt(dx * dx + dy * dy) <= tol
-    tx, ty = _point_at(segments, s, length, s_m + lookahead_m)
-    return s_m, visited, done, tx, ty
+        if math.sqrt(dx * dx + dy * dy) <= tol:
+            state[2] = 1.0
+    state[0] = s_m
+    state[1] = visited
+    return _point_at(segments, s, length, s_m + lookahead_m)
 
 
 #: Arc-length bin of :class:`PathCoverage` [m] (a fraction of the 1e-4 m done tolerance).

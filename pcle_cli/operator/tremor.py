@@ -71,10 +71,11 @@ class Tremor:
         self._wd = 2 * np.pi * self._fd
         self._adw = self._ad * 2 * np.pi * self._fd
         # Samples evaluated ahead of time for a regular clock (see sample): their times, and
-        # displacements and velocities (rows); _next is the row the next tick would read.
+        # displacements and velocities (rows; the last row holds a single evaluation off the
+        # clock); _next is the row the next tick would read.
         self._ahead_t = np.full(PREFETCH_SAMPLES, np.nan)
-        self._ahead_d = np.zeros((PREFETCH_SAMPLES, 3))
-        self._ahead_v = np.zeros((PREFETCH_SAMPLES, 3))
+        self._ahead_d = np.zeros((PREFETCH_SAMPLES + 1, 3))
+        self._ahead_v = np.zeros((PREFETCH_SAMPLES + 1, 3))
         self._ahead_times: list[float] = []
         self._next = 0
         self._rate = 1
@@ -117,40 +118,36 @@ class Tremor:
 
         The realisation is a fixed function of time, so when the calls follow a regular clock
         ``t = k / rate`` (the control loop's), the next ``PREFETCH_SAMPLES`` ticks are
-        evaluated in one kernel call and served from there, in order; a time is served only
-        if it is exactly the next of those (each value is bit-identical to a single
-        evaluation, :meth:`_parts`). Fresh arrays every call.
+        evaluated in one kernel call (:func:`_tremor_clock`) and served from there, in order;
+        a time is served only if it is exactly one of those still ahead. Other times are
+        single evaluations (:meth:`_parts`, bit for bit). Fresh arrays every call.
         """
-        t = float(t_s)
+        i = self._row(float(t_s))
+        return self._ahead_d[i].copy(), self._ahead_v[i].copy()
+
+    def _row(self, t: float) -> int:
+        """The row of ``_ahead_d``/``_ahead_v`` that holds the sample at ``t`` (evaluating it if needed)."""
         i = self._next
         times = self._ahead_times
-        if i < len(times) and times[i] == t:
+        if i < len(times) and (times[i] == t or (times[i] < t <= times[-1] and t in times[i:])):
+            if times[i] != t:  # skipped ahead along the same clock
+                i = times.index(t, i)
             self._next = i + 1
             self._last_t = t
-            return self._ahead_d[i].copy(), self._ahead_v[i].copy()
-        if i < len(times) and t in times:  # skipped ahead along the same clock
-            i = times.index(t, i)
-            self._next = i + 1
-            self._last_t = t
-            return self._ahead_d[i].copy(), self._ahead_v[i].copy()
-        out = self._evaluate_from(t)
+            return i
+        clock = self._clock_ticks_from(t)
         self._last_t = t
-        return out
-
-    def _evaluate_from(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The sample at ``t``; on a regular clock, the next ticks' samples too (kept ahead)."""
-        times = self._clock_ticks_from(t)
-        if times is None:
-            one = np.array([t])
-            d, v = np.zeros((1, 3)), np.zeros((1, 3))
-            self._evaluate(one, d, v)
-            return d[0], v[0]
-        self._ahead_t[:] = times
+        if clock is None:
+            one = PREFETCH_SAMPLES
+            self._evaluate(np.array([t]), self._ahead_d[one:], self._ahead_v[one:])
+            return one
+        self._ahead_t[:] = clock
+        n = PREFETCH_SAMPLES
         _tremor_clock(self._ahead_t, 1.0 / self._rate, self._w, self._ph, self._wm, self._phm, self._a, self._dm,
-                      self._f, self._wd, self._phd, self._ad, self._adw, self._ahead_d, self._ahead_v)
-        self._ahead_times = times.tolist()
+                      self._f, self._wd, self._phd, self._ad, self._adw, self._ahead_d[:n], self._ahead_v[:n])
+        self._ahead_times = clock.tolist()
         self._next = 1
-        return self._ahead_d[0].copy(), self._ahead_v[0].copy()
+        return 0
 
     def _evaluate(self, times: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
         """Displacements and velocities at ``times`` into ``out_d``, ``out_v`` (T, 3) (the kernel)."""

@@ -143,6 +143,7 @@ class MotorNoise:
         x0, x1, x2 = rng.standard_normal(3).tolist()
         self._state = np.array([x0, x1, x2, math.nan, 0.0])
         self._normals = np.zeros(0)
+        self._ensure_draws()
 
     def _ensure_draws(self) -> None:
         """At least the three draws of the next update in ``_normals`` (unused ones first)."""
@@ -273,25 +274,28 @@ class Operator:
         decision (:meth:`_axial`, a state machine) stays here.
         """
         tremor, motor, tracker = self.tremor, self.motor, self.tracker
-        row = tremor._row(float(t_s))
-        motor._ensure_draws()
         t_last = self._t_last
         if t_last is not None and t_s > t_last:
             self._z_m += self._v_ax_cmd * (t_s - t_last)  # the axial command it held since then
         out = np.empty((5, 3))  # lateral velocity, (unused), tremor, its velocity, motor noise
         path = self.path
         if percept is None:
-            _, gain, _ = _act(t_s, math.nan if t_last is None else t_last, False, 0.0, 0.0, 0.0, self.sharp_good,
-                              self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table, path._s,
-                              tremor._ahead_d, tremor._ahead_v, row, motor._state, motor._normals, out)
+            _, gain, _, flags = _act(t_s, math.nan if t_last is None else t_last, False, 0.0, 0.0, 0.0, self.sharp_good,
+                                     self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table,
+                                     path._s, tremor._ahead_t, tremor._ahead_d, tremor._ahead_v, tremor._tstate,
+                                     motor._state, motor._normals, out)
+            if flags:
+                self._after_act(flags, t_s, out)
             self._t_last = t_s
             return _intent(t_s, np.zeros(3), np.zeros(3), out[2], out[3], True, False, "wait", "idle", 0.0, gain,
                            out[4])
         px, py = percept.tip_xy_m.tolist()
-        sharp, gain, phase = _act(t_s, math.nan if t_last is None else t_last, True, percept.sharpness, px, py,
-                                  self.sharp_good, self.sharp_poor, self._st, self._prm, tracker._state,
-                                  path._segment_table, path._s, tremor._ahead_d, tremor._ahead_v, row, motor._state,
-                                  motor._normals, out)
+        sharp, gain, phase, flags = _act(t_s, math.nan if t_last is None else t_last, True, percept.sharpness, px, py,
+                                         self.sharp_good, self.sharp_poor, self._st, self._prm, tracker._state,
+                                         path._segment_table, path._s, tremor._ahead_t, tremor._ahead_d,
+                                         tremor._ahead_v, tremor._tstate, motor._state, motor._normals, out)
+        if flags:
+            self._after_act(flags, t_s, out)
         done = phase == _DONE
         v_ax = 0.0 if done else self._axial(t_s, percept, sharp)
         self._v_ax_cmd = v_ax
@@ -300,6 +304,15 @@ class Operator:
         v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
         return _intent(t_s, out[0], v_axial, out[2], out[3], not done, done, _PHASES[phase],
                        "idle" if done else self._mode, tracker.s_m, gain, out[4])
+
+    def _after_act(self, flags: int, t_s: float, out: np.ndarray) -> None:
+        """What the tick kernel left to Python: a tremor sample off its look-ahead, new motor draws."""
+        if flags & _TREMOR_MISSED:
+            row = self.tremor._row(float(t_s))
+            out[2] = self.tremor._ahead_d[row]
+            out[3] = self.tremor._ahead_v[row]
+        if flags & _MOTOR_DRAWS_LOW:
+            self.motor._ensure_draws()
 
     def speed_factor(self, t_s: float, sharpness: float) -> float:
         """Fraction of ``speed_mm_s`` used at this perceived sharpness (with patience)."""
@@ -467,28 +480,44 @@ def _speed_factor(t_s: float, sharpness: float, sharp_poor: float, sharp_good: f
     return q
 
 
+#: Flags of :func:`_act`'s result: the tremor sample is not the next look-ahead row (Python
+#: evaluates it, Tremor._row); fewer than three motor-noise draws are left for the next tick.
+_TREMOR_MISSED, _MOTOR_DRAWS_LOW = 1, 2
+
+
 @kernel
 def _act(t_s: float, t_last: float, has_percept: bool, p_sharp: float, px: float, py: float, sharp_good: float,
          sharp_poor: float, st: np.ndarray, prm: np.ndarray, track_state: np.ndarray, segments: np.ndarray,
-         s: np.ndarray, tremor_d: np.ndarray, tremor_v: np.ndarray, tremor_row: int, motor_state: np.ndarray,
-         motor_normals: np.ndarray, out: np.ndarray) -> tuple[float, float, int]:
-    """The per-tick arithmetic of :meth:`Operator.act`: ``(running sharpness, hand gain, phase)``.
+         s: np.ndarray, tremor_t: np.ndarray, tremor_d: np.ndarray, tremor_v: np.ndarray, tremor_state: np.ndarray,
+         motor_state: np.ndarray, motor_normals: np.ndarray, out: np.ndarray) -> tuple[float, float, int, int]:
+    """The per-tick arithmetic of :meth:`Operator.act`: ``(running sharpness, hand gain, phase, flags)``.
 
     ``out`` rows: 0 the lateral velocity (pure pursuit, or towards the start while
-    approaching), 2 and 3 the tremor sample (row ``tremor_row`` of the tremor's samples) and
-    its velocity, 4 the motor noise. ``st``, ``track_state`` and ``motor_state`` are updated
-    in place. Without a percept only the tremor, the gain and the noise are formed.
+    approaching), 2 and 3 the tremor sample (the next row of the tremor's look-ahead when its
+    time is ``t_s``; else flag ``_TREMOR_MISSED``) and its velocity, 4 the motor noise.
+    ``st``, ``track_state``, ``tremor_state`` and ``motor_state`` are updated in place.
+    Without a percept only the tremor, the gain and the noise are formed.
     """
+    flags = 0
+    row = int(tremor_state[0])
+    if row < tremor_t.shape[0] and tremor_t[row] == t_s:
+        tremor_state[0] = row + 1
+        tremor_state[1] = t_s
+        for j in range(3):
+            out[2, j] = tremor_d[row, j]
+            out[3, j] = tremor_v[row, j]
+    else:
+        flags |= _TREMOR_MISSED
     for j in range(3):
-        out[2, j] = tremor_d[tremor_row, j]
-        out[3, j] = tremor_v[tremor_row, j]
         out[0, j] = 0.0
         out[1, j] = 0.0
     gain = 1.0 + prm[_P_GAIN_ERROR] * math.exp(-max(t_s, 0.0) / prm[_P_GAIN_TAU_S])
     _motor_step(t_s, motor_state, motor_normals, prm[_P_MOTOR_TAU_S], out[4])
+    if motor_state[4] + 3 > motor_normals.shape[0]:
+        flags |= _MOTOR_DRAWS_LOW
     phase = int(st[_ST_PHASE])
     if not has_percept:
-        return math.nan, gain, phase
+        return math.nan, gain, phase, flags
     # The running impression of sharpness (time constant SHARPNESS_TAU_S).
     sharp = st[_ST_SHARP]
     if sharp != sharp or t_last != t_last:
@@ -528,7 +557,7 @@ def _act(t_s: float, t_last: float, has_percept: bool, p_sharp: float, px: float
             out[0, 0] = dx / dist * speed
             out[0, 1] = dy / dist * speed
     st[_ST_PHASE] = phase
-    return sharp, gain, phase
+    return sharp, gain, phase, flags
 
 
 def _bench_operator_tick():

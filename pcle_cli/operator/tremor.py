@@ -77,9 +77,27 @@ class Tremor:
         self._ahead_d = np.zeros((PREFETCH_SAMPLES + 1, 3))
         self._ahead_v = np.zeros((PREFETCH_SAMPLES + 1, 3))
         self._ahead_times: list[float] = []
-        self._next = 0
         self._rate = 1
-        self._last_t: float | None = None
+        #: The row the next tick would read and the time of the last sample (NaN: none), an
+        #: array so that the operator's tick kernel can serve a sample (see model._act).
+        self._tstate = np.array([0.0, np.nan])
+
+    @property
+    def _next(self) -> int:
+        return int(self._tstate[0])
+
+    @_next.setter
+    def _next(self, value: int) -> None:
+        self._tstate[0] = value
+
+    @property
+    def _last_t(self) -> float | None:
+        t = float(self._tstate[1])
+        return None if t != t else t
+
+    @_last_t.setter
+    def _last_t(self, value: float | None) -> None:
+        self._tstate[1] = np.nan if value is None else value
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = t[..., None, None]

@@ -415,7 +415,7 @@ def test_brightness_is_bitwise_the_mean_of_the_central_field() -> None:
 
 
 def test_position_error_is_the_exact_ornstein_uhlenbeck_update() -> None:
-    """Cached decay factors and float arithmetic give exactly the straightforward update."""
+    """The perception kernel gives the straightforward update (to rounding), draw for draw."""
     from pcle_cli.operator.perception import POSITION_NOISE_TAU_S
 
     cfg = OperatorConfig(position_noise_um=20.0)
@@ -430,7 +430,9 @@ def test_position_error_is_the_exact_ornstein_uhlenbeck_update() -> None:
         if i:
             a = float(np.exp(-(t - times[i - 1]) / POSITION_NOISE_TAU_S))
             err = a * err + sd * np.sqrt(1 - a * a) * rng.standard_normal(2)
-        assert per._line._buf[-1][1].tip_xy_m.tobytes() == (tip[:2] + err).tobytes()
+        seen = per._slot_percept(int((per._ring[0] + per._ring[1] - 1) % per._ring_t.shape[0])).tip_xy_m
+        # The kernel's exponential is libm's, numpy's may differ in the last bit: rounding only.
+        np.testing.assert_allclose(seen, tip[:2] + err, rtol=0, atol=1e-15 * (abs(tip).max() + sd))
 
 
 def test_motor_noise_and_gain_error_act_where_the_hand_acts() -> None:

@@ -21,6 +21,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from pcle_cli.jit import kernel
 from pcle_cli.operator.vision import sharpness_model
 from pcle_cli.profile import OperatorConfig
 
@@ -78,31 +79,38 @@ class NormalDraws:
 
     ``rng.standard_normal(n)`` gives the same sequence as ``n`` single draws, so
     :meth:`next` returns exactly what ``rng.standard_normal()`` would, call for call, while
-    the generator is used only through this object.
+    the generator is used only through this object. The draws are an array with the index of
+    the next one in ``_state``, so that a kernel can take them too (the perception kernel's
+    position noise); :meth:`_refill` keeps the unused ones first.
     """
 
     def __init__(self, rng: np.random.Generator, block: int = NORMAL_BLOCK) -> None:
         self._rng = rng
         self._block = int(block)
-        self._buf: list[float] = []
-        self._i = 0
+        self._buf = np.zeros(0)
+        self._state = np.zeros(1, dtype=np.int64)
+
+    def _refill(self) -> None:
+        i = int(self._state[0])
+        self._buf = np.concatenate([self._buf[i:], self._rng.standard_normal(self._block)])
+        self._state[0] = 0
+
+    def _ensure(self, n: int) -> None:
+        """At least ``n`` unused draws in the array."""
+        while int(self._state[0]) + n > self._buf.shape[0]:
+            self._refill()
 
     def next(self) -> float:
         """The next draw."""
-        i = self._i
-        if i == len(self._buf):
-            self._buf = self._rng.standard_normal(self._block).tolist()
+        i = int(self._state[0])
+        if i >= self._buf.shape[0]:
+            self._refill()
             i = 0
-        self._i = i + 1
-        return self._buf[i]
+        self._state[0] = i + 1
+        return float(self._buf[i])
 
     def pair(self) -> tuple[float, float]:
         """The next two draws (as two :meth:`next` calls)."""
-        i = self._i
-        buf = self._buf
-        if i + 2 <= len(buf):
-            self._i = i + 2
-            return buf[i], buf[i + 1]
         return self.next(), self.next()
 
 
@@ -159,7 +167,15 @@ class Perception:
     def __init__(self, cfg: OperatorConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self._normal = NormalDraws(rng)  # the only use of rng (noise draws, in call order)
-        self._line: DelayLine[Percept] = DelayLine(cfg.reaction_delay_s)
+        if cfg.reaction_delay_s < 0:
+            raise ValueError(f"delay must be >= 0, got {cfg.reaction_delay_s}")
+        self._delay_s = float(cfg.reaction_delay_s)
+        #: The delay line (a :class:`DelayLine` of percepts, as arrays the kernels share): a ring
+        #: of times and of (sharpness, brightness, tip x, tip y, has image) rows, and its
+        #: (first slot, count).
+        self._ring_t = np.zeros(RING_SLOTS)
+        self._ring_v = np.zeros((RING_SLOTS, 5))
+        self._ring = np.zeros(2, dtype=np.int64)
         self._frame_key: float | None = None
         self._look_t_s = -math.inf
         self.vision = sharpness_model(cfg.sharpness_model, cfg.display_field_deg, cfg.blur_split_cpd,
@@ -173,18 +189,22 @@ class Perception:
         self._field_index = np.zeros(0, dtype=np.intp)
         self._field_count = np.intp(0)
         sd = cfg.position_noise_um * 1e-6
+        self._sd_m = sd
         normal = self._normal.next
-        #: Current microscope position error (x, y) [m].
-        self._pos_err: tuple[float, float] = (sd * normal(), sd * normal())
-        self._last_t: float | None = None
-        #: Ornstein-Uhlenbeck step factors by time step: dt -> (decay a, innovation scale
-        #: sd sqrt(1 - a^2)). At a fixed control rate the steps k/rate - (k-1)/rate take only
-        #: a few distinct values (rounding), so the exponential is computed once per value.
-        self._ou_steps: dict[float, tuple[float, float]] = {}
+        e0 = sd * normal()
+        e1 = sd * normal()
+        #: Current microscope position error (x, y) [m] and the time of the last look through
+        #: the microscope (NaN: none yet).
+        self._pos = np.array([e0, e1, math.nan])
 
     @property
     def delay_s(self) -> float:
-        return self._line.delay_s
+        return self._delay_s
+
+    @property
+    def _pos_err(self) -> tuple[float, float]:
+        """The current microscope position error (x, y) [m]."""
+        return float(self._pos[0]), float(self._pos[1])
 
     def brightness_of(self, frame: np.ndarray) -> float:
         """Noise-free mean brightness of the frame's central field (the impression before noise)."""
@@ -243,42 +263,123 @@ class Perception:
             The probe tip position visible through the microscope (base frame) [m].
         """
         del frame_cr  # the operator judges the image, not the controller's score (DESIGN §2)
-        cfg = self.cfg
         t_s = float(t_s)
+        self._see_and_look(t_s, frame, frame_t_s)
+        tx, ty = _tip_xy(tip_p_m)
+        sharp, bright, has = self._impression
+        flags = _see(t_s, tx, ty, sharp, bright, has, self._pos, self._sd_m, self._normal._buf, self._normal._state,
+                     self._ring_t, self._ring_v, self._ring)
+        if flags:
+            self._after_see(flags, t_s)
+
+    def _after_see(self, flags: int, t_s: float) -> None:
+        """What the perception kernel left to Python: an error, new draws, a longer delay line."""
+        if flags & SEE_TIME_BACKWARDS:
+            raise ValueError(f"time went backwards: {t_s} after {self._last_pushed_t()}")
+        if flags & SEE_DRAWS_LOW:
+            self._normal._ensure(2)
+        if flags & SEE_RING_FULL:
+            head, count = self._ring.tolist()
+            order = (head + np.arange(count)) % self._ring_t.shape[0]
+            ring_t, ring_v = np.zeros(2 * self._ring_t.shape[0]), np.zeros((2 * self._ring_t.shape[0], 5))
+            ring_t[:count], ring_v[:count] = self._ring_t[order], self._ring_v[order]
+            self._ring_t, self._ring_v = ring_t, ring_v
+            self._ring[0] = 0
+
+    def _last_pushed_t(self) -> float:
+        head, count = self._ring.tolist()
+        return float(self._ring_t[(head + count - 1) % self._ring_t.shape[0]])
+
+    def _slot_percept(self, slot: int) -> Percept:
+        """The percept in delay-line slot ``slot``."""
+        sharp, bright, tx, ty, has = self._ring_v[slot].tolist()
+        return _percept(float(self._ring_t[slot]), sharp, bright, np.array([tx, ty]), has != 0.0)
+
+    def percept(self, t_s: float) -> Percept | None:
+        """What the operator perceives at ``t_s``: the scene as of ``t_s - reaction_delay_s``."""
+        slot = _delayed(float(t_s), self._delay_s, self._ring_t, self._ring)
+        return None if slot < 0 else self._slot_percept(slot)
+
+    def _see_and_look(self, t_s: float, frame: np.ndarray | None, frame_t_s: float) -> None:
+        """The screen part of :meth:`see` (a new look when due); ``t_s`` a float."""
         if frame is None:
             self._impression = (self.no_image_sharpness, 0.0, False)
             self._frame_key = None
-        elif frame_t_s != self._frame_key and t_s - self._look_t_s >= cfg.visual_integration_s - 1e-9:
+        elif frame_t_s != self._frame_key and t_s - self._look_t_s >= self.cfg.visual_integration_s - 1e-9:
             self._frame_key = frame_t_s
             self._look_t_s = t_s
             sharp, bright = self.look(frame)
             self._impression = (sharp, bright, True)
-        if type(tip_p_m) is np.ndarray and tip_p_m.ndim == 1 and tip_p_m.dtype == np.float64:
-            tx, ty = tip_p_m.tolist()[:2]  # the common case, without the conversions
-        else:
-            tx, ty = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2].tolist()
-        last_t = self._last_t
-        if last_t is not None and t_s > last_t:
-            # Exact Ornstein-Uhlenbeck update: stationary SD position_noise_um.
-            dt = t_s - last_t
-            step = self._ou_steps.get(dt)
-            if step is None:
-                a = float(np.exp(-dt / POSITION_NOISE_TAU_S))
-                sd = cfg.position_noise_um * 1e-6
-                step = (a, float(sd * np.sqrt(1 - a * a)))
-                if len(self._ou_steps) >= OU_STEPS_KEPT:
-                    self._ou_steps.clear()  # an irregular clock: keep the memory bounded
-                self._ou_steps[dt] = step
-            a, k = step
-            n0, n1 = self._normal.pair()
-            e0, e1 = self._pos_err
-            self._pos_err = (a * e0 + k * n0, a * e1 + k * n1)
-        self._last_t = t_s
-        e0, e1 = self._pos_err
-        tip_seen = np.array([tx + e0, ty + e1])
-        sharp, bright, has = self._impression
-        self._line.push(t_s, _percept(t_s, sharp, bright, tip_seen, has))
 
-    def percept(self, t_s: float) -> Percept | None:
-        """What the operator perceives at ``t_s``: the scene as of ``t_s - reaction_delay_s``."""
-        return self._line.at(t_s)
+
+def _tip_xy(tip_p_m: np.ndarray) -> tuple[float, float]:
+    """The lateral (x, y) of a tip position [m] as floats."""
+    if type(tip_p_m) is np.ndarray and tip_p_m.ndim == 1 and tip_p_m.dtype == np.float64:
+        tx, ty = tip_p_m.tolist()[:2]  # the common case, without the conversions
+    else:
+        tx, ty = np.asarray(tip_p_m, dtype=float).reshape(-1)[:2].tolist()
+    return tx, ty
+
+
+# ---------------------------------------------------------------------- kernels
+
+#: Slots of the delay line's ring at the start (it doubles when full).
+RING_SLOTS = 512
+#: Flags of :func:`_see`: a push earlier than the last one (refused), fewer than two normal draws
+#: left for the next look through the microscope, the ring full.
+SEE_TIME_BACKWARDS, SEE_DRAWS_LOW, SEE_RING_FULL = 1, 2, 4
+
+
+@kernel
+def _see(t_s: float, tx: float, ty: float, sharp: float, bright: float, has: bool, pos: np.ndarray, sd_m: float,
+         normals: np.ndarray, normal_state: np.ndarray, ring_t: np.ndarray, ring_v: np.ndarray,
+         ring: np.ndarray) -> int:
+    """The microscope part of :meth:`Perception.see`: the position error's exact Ornstein-Uhlenbeck
+    update (stationary SD ``sd_m``, correlation time ``POSITION_NOISE_TAU_S``) with the next two
+    draws, then the percept pushed on the delay line. Returns flags (``SEE_*``)."""
+    n_slots = ring_t.shape[0]
+    head, count = ring[0], ring[1]
+    if count > 0 and t_s < ring_t[(head + count - 1) % n_slots]:
+        return SEE_TIME_BACKWARDS
+    flags = 0
+    last_t = pos[2]
+    if last_t == last_t and t_s > last_t:
+        a = math.exp(-(t_s - last_t) / POSITION_NOISE_TAU_S)
+        k = sd_m * math.sqrt(1 - a * a)
+        i = normal_state[0]
+        n0, n1 = normals[i], normals[i + 1]
+        normal_state[0] = i + 2
+        pos[0] = a * pos[0] + k * n0
+        pos[1] = a * pos[1] + k * n1
+    pos[2] = t_s
+    if normal_state[0] + 2 > normals.shape[0]:
+        flags |= SEE_DRAWS_LOW
+    slot = (head + count) % n_slots
+    ring_t[slot] = t_s
+    ring_v[slot, 0] = sharp
+    ring_v[slot, 1] = bright
+    ring_v[slot, 2] = tx + pos[0]
+    ring_v[slot, 3] = ty + pos[1]
+    ring_v[slot, 4] = 1.0 if has else 0.0
+    ring[1] = count + 1
+    if count + 1 >= n_slots:
+        flags |= SEE_RING_FULL
+    return flags
+
+
+@kernel
+def _delayed(t_s: float, delay_s: float, ring_t: np.ndarray, ring: np.ndarray) -> int:
+    """:meth:`DelayLine.at` on the ring: the slot of the latest percept at or before ``t_s - delay_s``, or -1.
+
+    Older percepts than the one in effect are dropped.
+    """
+    n_slots = ring_t.shape[0]
+    t_seen = t_s - delay_s + 1e-12
+    head, count = ring[0], ring[1]
+    while count > 1 and ring_t[(head + 1) % n_slots] <= t_seen:
+        head = (head + 1) % n_slots
+        count -= 1
+    ring[0], ring[1] = head, count
+    if count > 0 and ring_t[head] <= t_seen:
+        return head
+    return -1

@@ -143,3 +143,47 @@ def test_fast_intent_is_the_dataclass() -> None:
     np.testing.assert_array_equal(fast.velocity_m_s, slow.velocity_m_s)
     with pytest.raises(AttributeError):
         fast.phase = "done"  # still frozen
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(8)
+    tex = gaussian_filter(rng.random((181, 181)), 1.0, mode="wrap")
+    return [(0.08 + 0.04 * gaussian_filter(tex, s)).astype(np.float32) for s in np.linspace(0.0, 4.0, n)]
+
+
+def test_step_kernel_is_see_then_act() -> None:
+    """Operator.step (one kernel) gives the intents of see, percept and act called one by one."""
+    from pcle_cli.operator.model import Operator
+
+    cfg = OperatorConfig()
+    path = TaskPath.triangle(np.zeros(2), 1e-3)
+    fused, parts = (Operator(cfg, path, np.random.default_rng(6)) for _ in range(2))
+    frames = _frames(12)
+    tip = np.array([0.0, 0.5e-3, 0.01])
+    for k in range(900):
+        t = k / 200
+        frame = None if k < 20 else frames[(k // 4) % len(frames)]
+        a = fused.step(t, frame, float(k // 4), 0.1, tip)
+        parts.see(t, frame, float(k // 4), 0.1, tip)
+        b = parts.act(t, parts.perception.percept(t))
+        assert repr(a) == repr(b), k
+        tip = tip + np.r_[a.velocity_m_s[:2], 0.0] / 200  # follow its own command
+    assert fused.phase == parts.phase and fused.tracker.s_m == parts.tracker.s_m
+
+
+def test_delay_line_ring_grows_and_refuses_time_going_back() -> None:
+    from pcle_cli.operator.perception import RING_SLOTS, Perception
+
+    per = Perception(OperatorConfig(reaction_delay_s=0.25), np.random.default_rng(0))
+    tip = np.array([1e-3, 2e-3, 0.0])
+    n = 3 * RING_SLOTS
+    times = np.arange(n) * (0.5 / n)  # all within one delay: every percept stays on the line
+    for t in times:
+        per.see(float(t), None, 0.0, 0.0, tip)
+    assert per._ring[1] == n and per._ring_t.shape[0] > n
+    assert per.percept(0.2) is None  # nothing is 0.25 s old yet
+    seen = per.percept(0.25 + float(times[100]))  # (queries in time order, as the loop's)
+    assert seen is not None and seen.t_s == float(times[100])
+    assert seen.tip_xy_m.tolist() == pytest.approx(tip[:2].tolist(), abs=1e-3)
+    with pytest.raises(ValueError, match="backwards"):
+        per.see(0.1, None, 0.0, 0.0, tip)

@@ -34,7 +34,8 @@ import numpy as np
 
 from pcle_cli.jit import kernel
 from pcle_cli.operator.path import PathTracker, TaskPath, _track
-from pcle_cli.operator.perception import Percept, Perception
+from pcle_cli.operator.perception import (SEE_DRAWS_LOW, SEE_RING_FULL, SEE_TIME_BACKWARDS, Percept, Perception, _delayed,
+                                          _see, _tip_xy)
 from pcle_cli.operator.tremor import Tremor
 from pcle_cli.profile import OperatorConfig
 
@@ -220,10 +221,44 @@ class Operator:
         self.perception.see(t_s, frame, frame_t_s, frame_cr, tip_p_m)
 
     def step(self, t_s: float, frame: np.ndarray | None, frame_t_s: float, frame_cr: float, tip_p_m: np.ndarray) -> HandIntent:
-        """:meth:`see` then :meth:`act` on the delayed percept."""
-        perception = self.perception
-        perception.see(t_s, frame, frame_t_s, frame_cr, tip_p_m)
-        return self.act(t_s, perception.percept(t_s))
+        """:meth:`see` then :meth:`act` on the delayed percept.
+
+        One kernel call (:func:`_step`: the perception kernels, then :func:`_act`) after the
+        look at the screen; the same result as the two calls, without the percept object.
+        """
+        del frame_cr  # the operator judges the image, not the controller's score (DESIGN §2)
+        per = self.perception
+        t_s = float(t_s)
+        per._see_and_look(t_s, frame, frame_t_s)
+        tx, ty = _tip_xy(tip_p_m)
+        i_sharp, i_bright, i_has = per._impression
+        tremor, motor, tracker, path = self.tremor, self.motor, self.tracker, self.path
+        t_last = self._t_last
+        out = np.empty((5, 3))  # lateral velocity, (unused), tremor, its velocity, motor noise
+        normal = per._normal
+        has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags = _step(
+            t_s, math.nan if t_last is None else t_last, tx, ty, i_sharp, i_bright, i_has, per._pos, per._sd_m,
+            normal._buf, normal._state, per._ring_t, per._ring_v, per._ring, per._delay_s, self.sharp_good,
+            self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table, path._s, tremor._ahead_t,
+            tremor._ahead_d, tremor._ahead_v, tremor._tstate, motor._state, motor._normals, out)
+        if flags:
+            if flags & _SEE_FLAGS:
+                per._after_see(flags & _SEE_FLAGS, t_s)
+            if flags >> _ACT_FLAGS_SHIFT:
+                self._after_act(flags >> _ACT_FLAGS_SHIFT, t_s, out)
+        if t_last is not None and t_s > t_last:
+            self._z_m += self._v_ax_cmd * (t_s - t_last)  # the axial command it held since then
+        if not has_percept:
+            self._t_last = t_s
+            return _intent(t_s, np.zeros(3), np.zeros(3), out[2], out[3], True, False, "wait", "idle", 0.0, gain,
+                           out[4])
+        done = phase == _DONE
+        v_ax = 0.0 if done else self._axial(t_s, p_bright, p_has, p_sharp, sharp)  # (reads the last tick's time)
+        self._t_last = t_s
+        self._v_ax_cmd = v_ax
+        v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
+        return _intent(t_s, out[0], v_axial, out[2], out[3], not done, done, _PHASES[phase],
+                       "idle" if done else self._mode, tracker.s_m, gain, out[4])
 
     def _levels(self, best: float) -> tuple[float, float]:
         cfg = self.cfg
@@ -297,7 +332,7 @@ class Operator:
         if flags:
             self._after_act(flags, t_s, out)
         done = phase == _DONE
-        v_ax = 0.0 if done else self._axial(t_s, percept, sharp)
+        v_ax = 0.0 if done else self._axial(t_s, percept.brightness, percept.has_image, percept.sharpness, sharp)
         self._v_ax_cmd = v_ax
         self._t_last = t_s
         # v_ax * ASSUMED_NORMAL, component by component.
@@ -318,11 +353,15 @@ class Operator:
         """Fraction of ``speed_mm_s`` used at this perceived sharpness (with patience)."""
         return _speed_factor(float(t_s), float(sharpness), self.sharp_poor, self.sharp_good, self._st, self._prm)
 
-    def _axial(self, t_s: float, percept: Percept, sharp: float) -> float:
-        """Signed axial speed along ``ASSUMED_NORMAL`` [m/s] (positive: retract)."""
+    def _axial(self, t_s: float, brightness: float, has_image: bool, sharpness: float, sharp: float) -> float:
+        """Signed axial speed along ``ASSUMED_NORMAL`` [m/s] (positive: retract).
+
+        ``brightness``, ``has_image`` and ``sharpness`` are the percept's, ``sharp`` the running
+        impression of sharpness.
+        """
         cfg = self.cfg
-        bright = percept.brightness if percept.has_image else 0.0
-        if sharp >= self.sharp_good and percept.has_image:
+        bright = brightness if has_image else 0.0
+        if sharp >= self.sharp_good and has_image:
             self._z_sharp_m = self._z_m  # where its hand was when the image looked sharp
             # Remember how bright a sharp image looks (a running impression, ~1 s).
             a = 1.0 - math.exp(-max(t_s - (self._t_last or t_s), 0.0) / FOCUS_BRIGHTNESS_TAU_S)
@@ -341,7 +380,7 @@ class Operator:
             if sharp < self.sharp_poor:
                 return self._search(t_s, bright)
         self._search_reset()
-        self._climb(t_s, percept.sharpness)
+        self._climb(t_s, sharpness)
         fine = smoothstep((sharp - self.sharp_poor) / (self.sharp_good - self.sharp_poor))
         speed = cfg.climb_speed_mm_s * 1e-3 * (1.0 - (1.0 - cfg.climb_min_fraction) * fine)
         return self._dir * speed
@@ -558,6 +597,38 @@ def _act(t_s: float, t_last: float, has_percept: bool, p_sharp: float, px: float
             out[0, 1] = dy / dist * speed
     st[_ST_PHASE] = phase
     return sharp, gain, phase, flags
+
+
+_SEE_FLAGS = SEE_TIME_BACKWARDS | SEE_DRAWS_LOW | SEE_RING_FULL
+_ACT_FLAGS_SHIFT = 3
+
+
+@kernel
+def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bright: float, i_has: bool,
+          pos: np.ndarray, sd_m: float, normals: np.ndarray, normal_state: np.ndarray, ring_t: np.ndarray,
+          ring_v: np.ndarray, ring: np.ndarray, delay_s: float, sharp_good: float, sharp_poor: float, st: np.ndarray,
+          prm: np.ndarray, track_state: np.ndarray, segments: np.ndarray, s: np.ndarray, tremor_t: np.ndarray,
+          tremor_d: np.ndarray, tremor_v: np.ndarray, tremor_state: np.ndarray, motor_state: np.ndarray,
+          motor_normals: np.ndarray, out: np.ndarray) -> tuple[bool, float, float, bool, float, float, int, int]:
+    """One tick of :meth:`Operator.step` after the look: the microscope and the delay line
+    (:func:`~pcle_cli.operator.perception._see`, ``_delayed``), then :func:`_act` on the delayed percept.
+
+    Returns (a percept, its sharpness, brightness and has-image, the running sharpness, the
+    hand gain, the phase, flags: ``_see``'s, and ``_act``'s shifted by ``_ACT_FLAGS_SHIFT``).
+    """
+    see_flags = _see(t_s, tx, ty, i_sharp, i_bright, i_has, pos, sd_m, normals, normal_state, ring_t, ring_v, ring)
+    if see_flags & SEE_TIME_BACKWARDS:
+        return False, math.nan, math.nan, False, math.nan, math.nan, int(st[_ST_PHASE]), see_flags
+    slot = _delayed(t_s, delay_s, ring_t, ring)
+    has_percept = slot >= 0
+    p_sharp, p_bright, px, py, p_has = math.nan, math.nan, 0.0, 0.0, False
+    if has_percept:
+        p_sharp, p_bright, px, py = ring_v[slot, 0], ring_v[slot, 1], ring_v[slot, 2], ring_v[slot, 3]
+        p_has = ring_v[slot, 4] != 0.0
+    sharp, gain, phase, act_flags = _act(t_s, t_last, has_percept, p_sharp, px, py, sharp_good, sharp_poor, st, prm,
+                                         track_state, segments, s, tremor_t, tremor_d, tremor_v, tremor_state,
+                                         motor_state, motor_normals, out)
+    return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, see_flags | (act_flags << _ACT_FLAGS_SHIFT)
 
 
 def _bench_operator_tick():

@@ -172,11 +172,11 @@ def test_step_kernel_is_see_then_act() -> None:
 
 
 def test_delay_line_ring_grows_and_refuses_time_going_back() -> None:
-    from pcle_cli.operator.perception import RING_SLOTS, Perception
+    from pcle_cli.operator.perception import _RING_SLOTS, Perception
 
     per = Perception(OperatorConfig(reaction_delay_s=0.25), np.random.default_rng(0))
     tip = np.array([1e-3, 2e-3, 0.0])
-    n = 3 * RING_SLOTS
+    n = 3 * _RING_SLOTS
     times = np.arange(n) * (0.5 / n)  # all within one delay: every percept stays on the line
     for t in times:
         per.see(float(t), None, 0.0, 0.0, tip)

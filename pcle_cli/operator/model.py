@@ -52,7 +52,7 @@ FOCUS_BRIGHTNESS_TAU_S = 1.0
 #: Interval over which the operator averages sharpness before judging a climbing step [s].
 COMPARE_S = 0.3
 #: Standard normal draws :class:`MotorNoise` takes from its generator at a time.
-MOTOR_NORMAL_BLOCK = 1026
+_MOTOR_NORMAL_BLOCK = 1026
 
 
 def smoothstep(x: float) -> float:
@@ -132,7 +132,7 @@ def _intent(t_s: float, v_lateral_m_s: np.ndarray, v_axial_m_s: np.ndarray, trem
 class MotorNoise:
     """Unit 3-axis Ornstein-Uhlenbeck noise (stationary SD 1, correlation time ``tau_s``).
 
-    The generator's standard normals are taken ``MOTOR_NORMAL_BLOCK`` at a time (the same
+    The generator's standard normals are taken ``_MOTOR_NORMAL_BLOCK`` at a time (the same
     sequence as three draws per update: :class:`~pcle_cli.operator.perception.NormalDraws`);
     the state (x, y, z, time of the last sample, next draw) is one array that the operator's
     tick kernel updates too (:func:`_motor_step`).
@@ -150,7 +150,7 @@ class MotorNoise:
         """At least the three draws of the next update in ``_normals`` (unused ones first)."""
         i = int(self._state[4])
         if i + 3 > self._normals.shape[0]:
-            self._normals = np.concatenate([self._normals[i:], self._rng.standard_normal(MOTOR_NORMAL_BLOCK)])
+            self._normals = np.concatenate([self._normals[i:], self._rng.standard_normal(_MOTOR_NORMAL_BLOCK)])
             self._state[4] = 0.0
 
     def sample(self, t_s: float) -> np.ndarray:

@@ -377,7 +377,7 @@ def _track(px: float, py: float, state: np.ndarray, window_m: float, tol: float,
 #: Arc-length bin of :class:`PathCoverage` [m] (a fraction of the 1e-4 m done tolerance).
 COVERAGE_BIN_M = 5e-6
 #: Positions :meth:`PathCoverage.add_xy` keeps before counting them in one kernel call.
-COVERAGE_PENDING = 256
+_COVERAGE_PENDING = 256
 
 
 class PathCoverage:
@@ -447,14 +447,14 @@ class PathCoverage:
     def add_xy(self, px: float, py: float) -> None:
         """Add the lens position (x, y) [m] without reading the coverage back.
 
-        The positions are counted in order, ``COVERAGE_PENDING`` at a time in one kernel call
+        The positions are counted in order, ``_COVERAGE_PENDING`` at a time in one kernel call
         or as soon as :attr:`fraction`, :attr:`covered_m` or :attr:`complete` is read: the same
         coverage as :meth:`update_xy` at every position, for a loop that reads it rarely.
         """
         pending = self._pending
         pending.append(px)
         pending.append(py)
-        if len(pending) >= 2 * COVERAGE_PENDING:
+        if len(pending) >= 2 * _COVERAGE_PENDING:
             self._flush()
 
     def _flush(self) -> None:

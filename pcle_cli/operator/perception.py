@@ -173,8 +173,8 @@ class Perception:
         #: The delay line (a :class:`DelayLine` of percepts, as arrays the kernels share): a ring
         #: of times and of (sharpness, brightness, tip x, tip y, has image) rows, and its
         #: (first slot, count).
-        self._ring_t = np.zeros(RING_SLOTS)
-        self._ring_v = np.zeros((RING_SLOTS, 5))
+        self._ring_t = np.zeros(_RING_SLOTS)
+        self._ring_v = np.zeros((_RING_SLOTS, 5))
         self._ring = np.zeros(2, dtype=np.int64)
         self._frame_key: float | None = None
         self._look_t_s = -math.inf
@@ -324,7 +324,7 @@ def _tip_xy(tip_p_m: np.ndarray) -> tuple[float, float]:
 # ---------------------------------------------------------------------- kernels
 
 #: Slots of the delay line's ring at the start (it doubles when full).
-RING_SLOTS = 512
+_RING_SLOTS = 512
 #: Flags of :func:`_see`: a push earlier than the last one (refused), fewer than two normal draws
 #: left for the next look through the microscope, the ring full.
 SEE_TIME_BACKWARDS, SEE_DRAWS_LOW, SEE_RING_FULL = 1, 2, 4

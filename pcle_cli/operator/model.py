@@ -230,7 +230,10 @@ class Operator:
         per = self.perception
         t_s = float(t_s)
         per._see_and_look(t_s, frame, frame_t_s)
-        tx, ty = _tip_xy(tip_p_m)
+        if type(tip_p_m) is np.ndarray and tip_p_m.ndim == 1 and tip_p_m.dtype == np.float64:
+            tx, ty = tip_p_m.tolist()[:2]  # the common case, without the conversions
+        else:
+            tx, ty = _tip_xy(tip_p_m)
         i_sharp, i_bright, i_has = per._impression
         tremor, motor, tracker, path = self.tremor, self.motor, self.tracker, self.path
         t_last = self._t_last

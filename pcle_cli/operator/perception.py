@@ -9,7 +9,8 @@ with a per-participant Weber-fraction noise ``weber_fraction``, and brightness (
 intensity of the central field seen with ``brightness_noise``); from the microscope it sees
 the tip's lateral position with ``position_noise_um``. It never sees clearance or the tissue
 model. Every impression reaches the operator ``reaction_delay_s`` after it happened
-(:class:`DelayLine`).
+(:class:`DelayLine`'s rule, kept for the operator on a ring of arrays that the tick kernels share:
+:func:`_see` pushes, :func:`_delayed` reads).
 """
 
 from __future__ import annotations

@@ -63,6 +63,8 @@ VISIBLE_CONTRAST_PRIOR_BEST = math.log(0.1)
 #: Log percept of :class:`NormalisedBlur` expected of a sharp frame before familiarisation: the
 #: fine band holding about half the coarse band's visible energy.
 NORMALISED_BLUR_PRIOR_BEST = 0.5 * math.log(0.5)
+#: numpy's FFT writes into a given array from numpy 2.0 on (the declared minimum is 1.26).
+_RFFT_OUT = np.lib.NumpyVersion(np.__version__) >= "2.0.0"
 #: Sharpness models by profile name (``operator.sharpness_model``).
 MODELS: tuple[str, ...] = ("normalised-blur", "visible-contrast")
 
@@ -172,7 +174,9 @@ class _WeightedSpectrum:
         h, w = self._shape
         top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
         _windowed_contrast(img, top, left, self._window, self._contrast)
-        return np.fft.rfft2(self._contrast, out=self._spec)
+        if _RFFT_OUT:
+            return np.fft.rfft2(self._contrast, out=self._spec)
+        return np.fft.rfft2(self._contrast)
 
     def weighted_power(self, image: np.ndarray) -> np.ndarray:
         """CSF-weighted power of each (half-plane) spatial frequency, normalised so they sum to the contrast energy."""

@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from pcle_cli.errors import PcleInputError
+from pcle_cli.jit import kernel
 from pcle_cli.profile import TaskConfig, load_yaml
 
 #: Largest |x|, |y| of a waypoint relative to the pole [mm]: inside the phantom's 10 mm opening.
@@ -73,6 +74,8 @@ class TaskPath:
                                   seg_len.tolist(), (seg_len**2).tolist(), self._s_list[:-1], self._s_list[1:]))
         self._length = self._s_list[-1]
         self._end_x, self._end_y = pts[-1].tolist()
+        #: The same table as an (n, 8) float64 array, for the kernels.
+        self._segment_table = np.array(self._segments, dtype=np.float64).reshape(-1, 8)
 
     # ------------------------------------------------------------------ builders
 
@@ -239,10 +242,36 @@ class PathTracker:
         self.path = path
         self.tolerance_m = float(tolerance_m)
         self.window_m = max(float(window_m), 2.0 * self.tolerance_m)
-        self.s_m = 0.0
-        self.visited = 1  # the start point counts once tracking begins there
-        self._vertex_s = path.point_s_m.tolist()
-        self.done = False
+        #: Progress [m], vertices visited (the start point counts once tracking begins there) and
+        #: done (0/1), in one array that the tracking kernel (:func:`_track`) updates in place.
+        self._state = np.array([0.0, 1.0, 0.0])
+
+    @property
+    def s_m(self) -> float:
+        """Progress along the path [m] (monotone)."""
+        return float(self._state[0])
+
+    @s_m.setter
+    def s_m(self, value: float) -> None:
+        self._state[0] = value
+
+    @property
+    def visited(self) -> int:
+        """Vertices visited so far, in order (the start counts)."""
+        return int(self._state[1])
+
+    @visited.setter
+    def visited(self, value: int) -> None:
+        self._state[1] = value
+
+    @property
+    def done(self) -> bool:
+        """Every vertex visited and the position within ``tolerance_m`` of the final point."""
+        return bool(self._state[2])
+
+    @done.setter
+    def done(self, value: bool) -> None:
+        self._state[2] = 1.0 if value else 0.0
 
     def update(self, p_xy_m: np.ndarray) -> float:
         """Advance with a new position; return the progress [m]."""
@@ -251,25 +280,104 @@ class PathTracker:
 
     def update_xy(self, px: float, py: float) -> float:
         """:meth:`update` with the position as floats [m]."""
-        s = self.path.closest_xy(px, py, self.s_m, self.s_m + self.window_m)[0]
-        self.s_m = max(self.s_m, s)
-        n = len(self._vertex_s)
-        while self.visited < n and self.s_m >= self._vertex_s[self.visited] - self.tolerance_m:
-            self.visited += 1
-        if self.visited == n:
-            # np.linalg.norm of the 2-vector (its dot product, as numpy evaluates it).
-            d = np.array([px - self.path._end_x, py - self.path._end_y])
-            if math.sqrt(d.dot(d)) <= self.tolerance_m:
-                self.done = True
+        self.look_ahead_xy(px, py, 0.0)
         return self.s_m
+
+    def look_ahead_xy(self, px: float, py: float, lookahead_m: float) -> tuple[float, float]:
+        """:meth:`update_xy`, then the path point ``lookahead_m`` ahead of the new progress (x, y) [m].
+
+        One kernel call (:func:`_track`) for both; the path's geometry is read from its tables.
+        """
+        path = self.path
+        return _track(px, py, self._state, self.window_m, self.tolerance_m, path._segment_table, path._s,
+                      path._end_x, path._end_y, path._length, lookahead_m)
 
     @property
     def remaining_m(self) -> float:
         return self.path._length - self.s_m
 
 
+@kernel
+def _closest(px: float, py: float, segments: np.ndarray, s: np.ndarray, length: float, s_min_m: float,
+             s_max_m: float) -> tuple[float, float, float, float]:
+    """:meth:`TaskPath.closest_xy` on the path's tables: ``(s_m, x_m, y_m, distance_m)``, the same arithmetic."""
+    s_hi = min(s_max_m, length)
+    s_lo = max(s_min_m, 0.0)
+    s_lo = min(s_lo, s_hi)
+    n = segments.shape[0]
+    k0 = 1
+    while k0 < s.shape[0] and s[k0] < s_lo:  # bisect_left(s, s_lo, 1)
+        k0 += 1
+    found = False
+    b_s, b_x, b_y, b_d = 0.0, 0.0, 0.0, math.inf
+    for k in range(k0 - 1, n):
+        if s[k] > s_hi:
+            break
+        c_s, c_x, c_y, c_d = _candidate(segments, k, px, py, s_lo, s_hi)
+        if c_d != c_d:  # NaN: argmin takes the first one
+            return c_s, c_x, c_y, c_d
+        if not found or c_d < b_d:
+            b_s, b_x, b_y, b_d = c_s, c_x, c_y, c_d
+            found = True
+    if not found or b_d == math.inf:
+        c_s, c_x, c_y, c_d = _candidate(segments, 0, px, py, s_lo, s_hi)
+        if s[1] >= s_lo and s[0] <= s_hi:
+            return c_s, c_x, c_y, c_d
+        return c_s, c_x, c_y, math.inf
+    return b_s, b_x, b_y, b_d
+
+
+@kernel
+def _candidate(segments: np.ndarray, k: int, px: float, py: float, s_lo: float,
+               s_hi: float) -> tuple[float, float, float, float]:
+    """:meth:`TaskPath._candidate` on the segment table."""
+    x0, y0, sx, sy = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3]
+    seg_len, seg_len_sq, s0, s1 = segments[k, 4], segments[k, 5], segments[k, 6], segments[k, 7]
+    u = ((px - x0) * sx + (py - y0) * sy) / seg_len_sq
+    s_c = s0 + min(max(u, 0.0), 1.0) * seg_len
+    s_c = min(max(s_c, max(s0, s_lo)), min(s1, s_hi))
+    u_c = (s_c - s0) / seg_len
+    qx, qy = x0 + u_c * sx, y0 + u_c * sy
+    dx, dy = qx - px, qy - py
+    return s_c, qx, qy, math.sqrt(dx * dx + dy * dy)
+
+
+@kernel
+def _point_at(segments: np.ndarray, s: np.ndarray, length: float, s_m: float) -> tuple[float, float]:
+    """:meth:`TaskPath.point_at_xy` on the path's tables."""
+    s_c = min(max(s_m, 0.0), length)
+    i = 0
+    while i < s.shape[0] and s[i] <= s_c:  # bisect_right(s, s_c)
+        i += 1
+    k = min(i - 1, segments.shape[0] - 1)
+    u = (s_c - segments[k, 6]) / segments[k, 4]
+    return segments[k, 0] + u * segments[k, 2], segments[k, 1] + u * segments[k, 3]
+
+
+@kernel
+def _track(px: float, py: float, state: np.ndarray, window_m: float, tol: float, segments: np.ndarray, s: np.ndarray,
+           end_x: float, end_y: float, length: float, lookahead_m: float) -> tuple[float, float]:
+    """One :class:`PathTracker` update of ``state`` (s_m, visited, done) in place; the point ``lookahead_m`` ahead."""
+    s_m = state[0]
+    s_new = _closest(px, py, segments, s, length, s_m, s_m + window_m)[0]
+    s_m = max(s_m, s_new)
+    visited = int(state[1])
+    n = s.shape[0]
+    while visited < n and s_m >= s[visited] - tol:
+        visited += 1
+    if visited == n:
+        dx, dy = px - end_x, py - end_y
+        if math.sqrt(dx * dx + dy * dy) <= tol:
+            state[2] = 1.0
+    state[0] = s_m
+    state[1] = visited
+    return _point_at(segments, s, length, s_m + lookahead_m)
+
+
 #: Arc-length bin of :class:`PathCoverage` [m] (a fraction of the 1e-4 m done tolerance).
 COVERAGE_BIN_M = 5e-6
+#: Positions :meth:`PathCoverage.add_xy` keeps before counting them in one kernel call.
+_COVERAGE_PENDING = 256
 
 
 class PathCoverage:
@@ -292,18 +400,32 @@ class PathCoverage:
         self.tolerance_m = float(tolerance_m)
         self._n = max(1, math.ceil(path.length_m / bin_m))
         self._bin_m = path.length_m / self._n
-        self._covered = bytearray(self._n)
+        self._covered = np.zeros(self._n, dtype=np.uint8)
         self._count = 0
-        self.complete = False
+        self._complete = False
+        #: Positions given to :meth:`add_xy` and not yet counted (x, y, x, y, ...) [m].
+        self._pending: list[float] = []
+        self._one = np.zeros(2)  # update_xy's position, for the kernel
+
+    @property
+    def complete(self) -> bool:
+        """Every bin covered, with the lens back within ``tolerance_m`` of the path's end."""
+        if self._pending:
+            self._flush()
+        return self._complete
 
     @property
     def fraction(self) -> float:
         """Covered share of the path's arc length, in [0, 1]."""
+        if self._pending:
+            self._flush()
         return self._count / self._n
 
     @property
     def covered_m(self) -> float:
         """Covered arc length [m]."""
+        if self._pending:
+            self._flush()
         return self._count * self._bin_m
 
     def update(self, p_xy_m: np.ndarray) -> float:
@@ -313,11 +435,51 @@ class PathCoverage:
 
     def update_xy(self, px: float, py: float) -> float:
         """:meth:`update` on floats."""
-        tol = self.tolerance_m
-        tol2 = tol * tol
-        b = self._bin_m
-        cov = self._covered
-        for x0, y0, sx, sy, seg_len, _, s0, _ in self.path._segments:
+        if self._pending:
+            self._flush()
+        one = self._one
+        one[0], one[1] = px, py
+        path = self.path
+        self._count, self._complete = _cover(one, path._segment_table, self.tolerance_m, self._bin_m, self._covered,
+                                             self._count, self._complete, path._end_x, path._end_y)
+        return self._count / self._n
+
+    def add_xy(self, px: float, py: float) -> None:
+        """Add the lens position (x, y) [m] without reading the coverage back.
+
+        The positions are counted in order, ``_COVERAGE_PENDING`` at a time in one kernel call
+        or as soon as :attr:`fraction`, :attr:`covered_m` or :attr:`complete` is read: the same
+        coverage as :meth:`update_xy` at every position, for a loop that reads it rarely.
+        """
+        pending = self._pending
+        pending.append(px)
+        pending.append(py)
+        if len(pending) >= 2 * _COVERAGE_PENDING:
+            self._flush()
+
+    def _flush(self) -> None:
+        path = self.path
+        self._count, self._complete = _cover(np.array(self._pending), path._segment_table, self.tolerance_m,
+                                             self._bin_m, self._covered, self._count, self._complete,
+                                             path._end_x, path._end_y)
+        self._pending.clear()
+
+
+@kernel
+def _cover(points_xy: np.ndarray, segments: np.ndarray, tol: float, bin_m: float, covered: np.ndarray, count: int,
+           complete: bool, end_x: float, end_y: float) -> tuple[int, bool]:
+    """Count the positions ``points_xy`` (x, y, x, y, ...) in order: mark the bins of ``covered`` within
+    ``tol`` of each on each segment; return the new count of covered bins and completeness.
+
+    ``segments`` rows are (x0, y0, dx, dy, length, length^2, s_start, s_end) (``TaskPath._segments``).
+    """
+    tol2 = tol * tol
+    n = covered.shape[0]
+    for m in range(points_xy.shape[0] // 2):
+        px, py = points_xy[2 * m], points_xy[2 * m + 1]
+        for k in range(segments.shape[0]):
+            x0, y0, sx, sy = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3]
+            seg_len, s0 = segments[k, 4], segments[k, 6]
             dx, dy = px - x0, py - y0
             u = (dx * sx + dy * sy) / seg_len  # along the segment [m]
             if u < -tol or u > seg_len + tol:
@@ -327,19 +489,16 @@ class PathCoverage:
                 continue
             half = math.sqrt(max(tol2 - h2, 0.0))
             lo, hi = s0 + max(u - half, 0.0), s0 + min(u + half, seg_len)
-            i0 = max(0, math.ceil(lo / b - 0.5))
-            i1 = min(self._n - 1, math.floor(hi / b - 0.5))
-            if i1 < i0:
-                continue
-            k = i1 - i0 + 1
-            new = k - cov.count(1, i0, i1 + 1)
-            if new:
-                cov[i0:i1 + 1] = b"\x01" * k
-                self._count += new
-        if self._count == self._n and not self.complete:
-            ex, ey = px - self.path._end_x, py - self.path._end_y
-            self.complete = ex * ex + ey * ey <= tol2
-        return self.fraction
+            i0 = max(0, math.ceil(lo / bin_m - 0.5))
+            i1 = min(n - 1, math.floor(hi / bin_m - 0.5))
+            for i in range(i0, i1 + 1):
+                if covered[i] == 0:
+                    covered[i] = 1
+                    count += 1
+        if count == n and not complete:
+            ex, ey = px - end_x, py - end_y
+            complete = ex * ex + ey * ey <= tol2
+    return count, complete
 
 
 def read_waypoints_mm(path: str | Path) -> np.ndarray:

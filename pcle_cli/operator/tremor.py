@@ -17,8 +17,11 @@ Singh & Riviere 2002).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from pcle_cli.jit import kernel
 from pcle_cli.profile import OperatorConfig
 
 #: Depth of the slow amplitude modulation of each tremor component.
@@ -67,9 +70,34 @@ class Tremor:
         self._dm = self._a * MODULATION_DEPTH * 2 * np.pi * self._fm
         self._wd = 2 * np.pi * self._fd
         self._adw = self._ad * 2 * np.pi * self._fd
-        # Samples evaluated ahead of time for a regular clock (see sample): time -> (disp, vel).
-        self._ahead: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        self._last_t: float | None = None
+        # Samples evaluated ahead of time for a regular clock (see sample): their times, and
+        # displacements and velocities (rows; the last row holds a single evaluation off the
+        # clock); _next is the row the next tick would read.
+        self._ahead_t = np.full(PREFETCH_SAMPLES, np.nan)
+        self._ahead_d = np.zeros((PREFETCH_SAMPLES + 1, 3))
+        self._ahead_v = np.zeros((PREFETCH_SAMPLES + 1, 3))
+        self._ahead_times: list[float] = []
+        self._rate = 1
+        #: The row the next tick would read and the time of the last sample (NaN: none), an
+        #: array so that the operator's tick kernel can serve a sample (see model._act).
+        self._tstate = np.array([0.0, np.nan])
+
+    @property
+    def _next(self) -> int:
+        return int(self._tstate[0])
+
+    @_next.setter
+    def _next(self, value: int) -> None:
+        self._tstate[0] = value
+
+    @property
+    def _last_t(self) -> float | None:
+        t = float(self._tstate[1])
+        return None if t != t else t
+
+    @_last_t.setter
+    def _last_t(self, value: float | None) -> None:
+        self._tstate[1] = np.nan if value is None else value
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = t[..., None, None]
@@ -108,27 +136,41 @@ class Tremor:
 
         The realisation is a fixed function of time, so when the calls follow a regular clock
         ``t = k / rate`` (the control loop's), the next ``PREFETCH_SAMPLES`` ticks are
-        evaluated in one vectorised call and served from there; a time is served only if it
-        is exactly one of those (each value is bit-identical to a single evaluation).
+        evaluated in one kernel call (:func:`_tremor_clock`) and served from there, in order;
+        a time is served only if it is exactly one of those still ahead. Other times are
+        single evaluations (:meth:`_parts`, bit for bit). Fresh arrays every call.
         """
-        t = float(t_s)
-        ahead = self._ahead.pop(t, None)
-        if ahead is None:
-            ahead = self._evaluate_from(t)
-        self._last_t = t
-        return ahead
+        i = self._row(float(t_s))
+        return self._ahead_d[i].copy(), self._ahead_v[i].copy()
 
-    def _evaluate_from(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The sample at ``t``; on a regular clock, the next ticks' samples too (kept ahead)."""
-        times = self._clock_ticks_from(t)
-        if times is None:
-            tr, tr_v, dr, dr_v = self._parts(np.asarray(t))
-            return tr + dr, tr_v + dr_v
-        tr, tr_v, dr, dr_v = self._parts(times)
-        # One fresh (3,) array per sample, as a single evaluation returns; each is served once.
-        samples = list(zip(map(np.array, tr + dr), map(np.array, tr_v + dr_v)))
-        self._ahead = dict(zip(times.tolist()[1:], samples[1:]))
-        return samples[0]
+    def _row(self, t: float) -> int:
+        """The row of ``_ahead_d``/``_ahead_v`` that holds the sample at ``t`` (evaluating it if needed)."""
+        i = self._next
+        times = self._ahead_times
+        if i < len(times) and (times[i] == t or (times[i] < t <= times[-1] and t in times[i:])):
+            if times[i] != t:  # skipped ahead along the same clock
+                i = times.index(t, i)
+            self._next = i + 1
+            self._last_t = t
+            return i
+        clock = self._clock_ticks_from(t)
+        self._last_t = t
+        if clock is None:
+            one = PREFETCH_SAMPLES
+            self._evaluate(np.array([t]), self._ahead_d[one:], self._ahead_v[one:])
+            return one
+        self._ahead_t[:] = clock
+        n = PREFETCH_SAMPLES
+        _tremor_clock(self._ahead_t, 1.0 / self._rate, self._w, self._ph, self._wm, self._phm, self._a, self._dm,
+                      self._f, self._wd, self._phd, self._ad, self._adw, self._ahead_d[:n], self._ahead_v[:n])
+        self._ahead_times = clock.tolist()
+        self._next = 1
+        return 0
+
+    def _evaluate(self, times: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
+        """Displacements and velocities at ``times`` into ``out_d``, ``out_v`` (T, 3) (the kernel)."""
+        _tremor_samples(times, self._w, self._ph, self._wm, self._phm, self._a, self._dm, self._f,
+                        self._wd, self._phd, self._ad, self._adw, out_d, out_v)
 
     def _clock_ticks_from(self, t: float) -> np.ndarray | None:
         """``PREFETCH_SAMPLES`` ticks ``k / rate``, ``(k + 1) / rate``, ... if ``t`` and the previous
@@ -141,6 +183,7 @@ class Tremor:
         if rate < 1 or k / rate != t or (k - 1) / rate != last:
             return None
         times = np.arange(k, k + PREFETCH_SAMPLES) / rate  # each as k / rate, correctly rounded
+        self._rate = rate
         return times if times[0] == t else None  # (not so for huge k: no look-ahead then)
 
     def grid(self, duration_s: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -148,3 +191,143 @@ class Tremor:
         n = int(round(duration_s * rate_hz))
         t = np.arange(n) / rate_hz
         return t, self.displacement_m(t)
+
+
+# ---------------------------------------------------------------------- kernel
+
+
+@kernel
+def _pairwise_row(x: np.ndarray) -> float:
+    """``x.sum()`` of a short contiguous row in numpy's order (pairwise: 8 partial sums, n <= 128)."""
+    n = x.shape[0]
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += x[i]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    m = n - n % 8
+    i = 8
+    while i < m:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        r4 += x[i + 4]
+        r5 += x[i + 5]
+        r6 += x[i + 6]
+        r7 += x[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += x[i]
+        i += 1
+    return res
+
+
+@kernel
+def _tremor_samples(times: np.ndarray, w: np.ndarray, ph: np.ndarray, wm: np.ndarray, phm: np.ndarray,
+                    a: np.ndarray, dm: np.ndarray, f: np.ndarray, wd: np.ndarray, phd: np.ndarray,
+                    ad: np.ndarray, adw: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
+    """:meth:`Tremor._parts` at each of ``times``, summed (tremor + drift) into ``out_d``, ``out_v`` (T, 3).
+
+    Each term is formed in the order ``_parts`` writes it and each axis's sum over the
+    components is numpy's pairwise sum (``_pairwise_row``), so the values are bit-identical.
+    Components are at most 128 per axis.
+    """
+    n_tr = w.shape[1]
+    n_dr = wd.shape[1]
+    tr = np.empty(n_tr)
+    tr_v = np.empty(n_tr)
+    dr = np.empty(n_dr)
+    dr_v = np.empty(n_dr)
+    pi = np.pi
+    for k in range(times.shape[0]):
+        t = times[k]
+        for ax in range(3):
+            for c in range(n_tr):
+                arg = w[ax, c] * t + ph[ax, c]
+                marg = wm[ax, c] * t + phm[ax, c]
+                env = a[ax, c] * (1 + MODULATION_DEPTH * math.sin(marg))
+                denv = dm[ax, c] * math.cos(marg)
+                sin_arg = math.sin(arg)
+                tr[c] = env * sin_arg
+                tr_v[c] = denv * sin_arg + env * 2 * pi * f[ax, c] * math.cos(arg)
+            for c in range(n_dr):
+                argd = wd[ax, c] * t + phd[ax, c]
+                dr[c] = ad[ax, c] * math.sin(argd)
+                dr_v[c] = adw[ax, c] * math.cos(argd)
+            out_d[k, ax] = _pairwise_row(tr) + _pairwise_row(dr)
+            out_v[k, ax] = _pairwise_row(tr_v) + _pairwise_row(dr_v)
+
+
+@kernel
+def _tremor_clock(times: np.ndarray, dt_s: float, w: np.ndarray, ph: np.ndarray, wm: np.ndarray, phm: np.ndarray,
+                  a: np.ndarray, dm: np.ndarray, f: np.ndarray, wd: np.ndarray, phd: np.ndarray,
+                  ad: np.ndarray, adw: np.ndarray, out_d: np.ndarray, out_v: np.ndarray) -> None:
+    """:func:`_tremor_samples` on a regular clock ``times[k] = times[0] + k dt_s`` (k / rate).
+
+    The sines and cosines of the first time are evaluated, those of the next ones by rotating
+    each line's phasor by its angle per step (``w dt``), so a block of T samples costs two
+    evaluations of the trigonometric functions instead of T. The rotation's rounding grows by
+    about one ulp per step: over a block (``PREFETCH_SAMPLES``) the values agree with the
+    direct evaluation to ~1e-14 of the amplitude, below the direct formula's own rounding of
+    its phase ``w t + phase`` (|w t| x 1e-16 rad).
+    """
+    n_tr = w.shape[1]
+    n_dr = wd.shape[1]
+    sa = np.empty((3, n_tr))
+    ca = np.empty((3, n_tr))
+    sm = np.empty((3, n_tr))
+    cm = np.empty((3, n_tr))
+    ra_s = np.empty((3, n_tr))
+    ra_c = np.empty((3, n_tr))
+    rm_s = np.empty((3, n_tr))
+    rm_c = np.empty((3, n_tr))
+    sd = np.empty((3, n_dr))
+    cd = np.empty((3, n_dr))
+    rd_s = np.empty((3, n_dr))
+    rd_c = np.empty((3, n_dr))
+    tr = np.empty(n_tr)
+    tr_v = np.empty(n_tr)
+    dr = np.empty(n_dr)
+    dr_v = np.empty(n_dr)
+    pi = np.pi
+    t0 = times[0]
+    for ax in range(3):
+        for c in range(n_tr):
+            arg = w[ax, c] * t0 + ph[ax, c]
+            marg = wm[ax, c] * t0 + phm[ax, c]
+            sa[ax, c], ca[ax, c] = math.sin(arg), math.cos(arg)
+            sm[ax, c], cm[ax, c] = math.sin(marg), math.cos(marg)
+            ra_s[ax, c], ra_c[ax, c] = math.sin(w[ax, c] * dt_s), math.cos(w[ax, c] * dt_s)
+            rm_s[ax, c], rm_c[ax, c] = math.sin(wm[ax, c] * dt_s), math.cos(wm[ax, c] * dt_s)
+        for c in range(n_dr):
+            argd = wd[ax, c] * t0 + phd[ax, c]
+            sd[ax, c], cd[ax, c] = math.sin(argd), math.cos(argd)
+            rd_s[ax, c], rd_c[ax, c] = math.sin(wd[ax, c] * dt_s), math.cos(wd[ax, c] * dt_s)
+    for k in range(times.shape[0]):
+        if k > 0:
+            for ax in range(3):
+                for c in range(n_tr):
+                    s_, c_ = sa[ax, c], ca[ax, c]
+                    sa[ax, c] = s_ * ra_c[ax, c] + c_ * ra_s[ax, c]
+                    ca[ax, c] = c_ * ra_c[ax, c] - s_ * ra_s[ax, c]
+                    s_, c_ = sm[ax, c], cm[ax, c]
+                    sm[ax, c] = s_ * rm_c[ax, c] + c_ * rm_s[ax, c]
+                    cm[ax, c] = c_ * rm_c[ax, c] - s_ * rm_s[ax, c]
+                for c in range(n_dr):
+                    s_, c_ = sd[ax, c], cd[ax, c]
+                    sd[ax, c] = s_ * rd_c[ax, c] + c_ * rd_s[ax, c]
+                    cd[ax, c] = c_ * rd_c[ax, c] - s_ * rd_s[ax, c]
+        for ax in range(3):
+            for c in range(n_tr):
+                env = a[ax, c] * (1 + MODULATION_DEPTH * sm[ax, c])
+                denv = dm[ax, c] * cm[ax, c]
+                tr[c] = env * sa[ax, c]
+                tr_v[c] = denv * sa[ax, c] + env * 2 * pi * f[ax, c] * ca[ax, c]
+            for c in range(n_dr):
+                dr[c] = ad[ax, c] * sd[ax, c]
+                dr_v[c] = adw[ax, c] * cd[ax, c]
+            out_d[k, ax] = _pairwise_row(tr) + _pairwise_row(dr)
+            out_v[k, ax] = _pairwise_row(tr_v) + _pairwise_row(dr_v)

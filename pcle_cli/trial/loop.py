@@ -291,7 +291,7 @@ class Trial:
         t = self.time_s
         robot = self.world.robot
         tip_p, _ = robot.tip_pose()
-        self.coverage.update_xy(float(tip_p[0]), float(tip_p[1]))
+        self.coverage.add_xy(float(tip_p[0]), float(tip_p[1]))  # batched: counted when the coverage is read
         intent = self.operator.step(t, self.frame, self.frame_t_s, self.frame_cr, tip_p)
         self.device.update(intent, self.world, self.control_dt_s)
         if intent.done and not self.done:

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from pcle_cli.cli import app
 from pcle_cli.focus.prior_model import QuadricModel
 
-SHORT = ("--set", "task.side_mm=0.5", "--set", "task.duration_s=20")
+SHORT = ("--set", "task.side_mm=0.5", "--set", "task.duration_s=40")  # the lap takes 17-23 s (seed 0)
 SUMMARY_KEYS = {"model_path", "samples", "rms_residual_um", "truth_rms_error_um", "registration_time_s"}
 
 
@@ -28,7 +28,7 @@ def _assert_one_error_line(res: Any) -> str:
 
 @pytest.fixture(scope="module")
 def registration(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, Path]:
-    """One registration scan of a 0.5 mm triangle (about 12 s of simulated time)."""
+    """One registration scan of a 0.5 mm triangle (about 23 s of simulated time)."""
     root = tmp_path_factory.mktemp("reg")
     model_path, plot_path = root / "prior.yaml", root / "p.png"
     res = _invoke("register", *SHORT, "--json", "--out", str(model_path), "--plot", str(plot_path))
@@ -45,7 +45,7 @@ def test_register_writes_a_loadable_model(registration: tuple[dict[str, Any], Pa
     assert Path(out["model_path"]) == model_path and model_path.is_file()
     assert plot_path.is_file() and plot_path.stat().st_size > 1000
     assert out["samples"] == 20  # the paper's 20 in-focus samples
-    assert 0 < out["registration_time_s"] <= 20.0
+    assert 0 < out["registration_time_s"] <= 40.0  # within the SHORT duration
     assert out["rms_residual_um"] >= 0
     model = QuadricModel.load(model_path)
     assert model.region is not None and len(model.samples_m) == out["samples"]
@@ -162,4 +162,5 @@ def test_lap_advice_from_the_covered_fraction() -> None:
     # the issue's case: 1 % of a 9 mm lap in 5 s at 0.2 mm/s needs about 60 s, not 10 s
     advice = lap_time_advice_s(5.0, 0.01, 9e-3, 2e-4)
     assert 5.0 + 0.99 * 45.0 <= advice <= LAP_ADVICE_MARGIN * (5.0 + 45.0) + 1.0
-    assert lap_time_advice_s(30.0, 0.5, 9e-3, 2e-4) == pytest.approx(LAP_ADVICE_MARGIN * 52.5, abs=1.0)
+    need_s = LAP_ADVICE_MARGIN * 52.5  # rounded up to two significant digits
+    assert need_s <= lap_time_advice_s(30.0, 0.5, 9e-3, 2e-4) < 1.1 * need_s

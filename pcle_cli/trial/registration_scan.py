@@ -83,9 +83,11 @@ def compare_with_truth(model: QuadricModel, trial: Trial, n_grid: int = 41) -> T
 
 #: Margin on the estimated scan time in the advice of an unfinished scan (assumption: the scan
 #: slows down where the image looks less than sharp to the operator. With the normalised-blur
-#: percept, the 0.5 mm registration of tests/test_register_cli.py took 16.7 s where the time spent
-#: plus the rest of the lap at the nominal speed gives 12.0 s, 1.4 times; 1.6 leaves room).
-LAP_ADVICE_MARGIN = 1.6
+#: percept, the 0.5 mm registration of tests/test_register_cli.py took 16.7 s, and 22.8 s after the
+#: MTM's hand force became joint torques (issue 15, fourth round: the same physics to 1.5 um, the
+#: operator's searches then differ), where the time spent plus the rest of the lap at the nominal
+#: speed gives 12.0 s: 1.4 and 1.9 times; 2.0 covers both).
+LAP_ADVICE_MARGIN = 2.0
 
 
 def lap_time_advice_s(elapsed_s: float, covered: float, length_m: float, speed_m_s: float) -> float:

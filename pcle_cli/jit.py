@@ -14,6 +14,16 @@ Every kernel of the control tick, the physics step and the frame path is declare
   raising, so the safety monitor's finiteness checks see it.
 - ``nogil=True``: a kernel releases the GIL (a GUI or ROS thread keeps running).
 
+Rules the kernels follow:
+
+- A kernel calls only kernels of its own module: numba's cache is keyed by the module's own
+  source, so a change in another module's kernel would not invalidate a cached caller.
+- Few, large kernels over state arrays fixed at setup, with few arguments: inside the loop a
+  kernel call costs about 8 us instead of about 1 us in a warm benchmark, because the render
+  and the physics evict the caches between ticks (measured in issue 15's fourth round).
+- Each kernel keeps the Python code it replaced, or an equivalent reference, and a test that
+  the two agree to rounding (``tests/test_kernels_*.py``).
+
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for a debugger; slow).
 """
 

@@ -283,3 +283,24 @@ def test_plain_frameworks_have_no_image_guards_unless_switched_on() -> None:
             assert trial.monitor.image_guards is expect, (framework, switch)
         finally:
             trial.close()
+
+
+def test_statistics_taken_at_acquisition_equal_those_of_the_frame_seen() -> None:
+    """``frame_acquired`` (the loop's early statistics) gives the guards the same flags as computing them on arrival.
+
+    A frame object other than the one acquired under that index is judged on its own pixels, so a stale entry
+    cannot hide a blank or saturated frame.
+    """
+    structured = np.full((8, 8), 0.4, np.float32) + np.eye(8, dtype=np.float32) * 0.2
+    for frame in (np.zeros((8, 8), np.float32), np.ones((8, 8), np.float32), structured):
+        plain, early = monitor()[0], monitor()[0]
+        early.frame_acquired(frame, 6)
+        for m in (plain, early):
+            tick(m, obs(0.1, frame=frame, frame_index=6), ADVANCE + LATERAL)
+        assert early._frame_flags == plain._frame_flags == frame_flags(frame, SafetyConfig())
+        assert early.responses == plain.responses
+        assert early._acquired == {}  # used, then dropped
+    m, _ = monitor()
+    m.frame_acquired(structured, 6)  # statistics of a structured frame under index 6 ...
+    v, _ = tick(m, obs(0.1, frame=np.zeros((8, 8), np.float32), frame_index=6), ADVANCE + LATERAL)
+    assert m._frame_flags == (True, False) and v[2] == 0.0  # ... do not stand for another frame object

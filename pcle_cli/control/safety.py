@@ -272,6 +272,9 @@ class SafetyMonitor:
         self._sum_frame_index: int | None = None
         self._frame_sum = 0.0
         self._frame_flags = (False, False)
+        #: Statistics of frames taken and not yet seen, by frame index: (frame, sum, flags) (:meth:`frame_acquired`).
+        self._acquired: dict[int, tuple[np.ndarray, float, tuple[bool, bool]]] = {}
+        self._pre_flags: tuple[bool, bool] | None = None  # the flags of frame_acquired for _sum_frame
         self._rejected = False
         self._accepted_obs: Observation | None = None
         # The kernels' arrays, fixed at setup (safety_kernels).
@@ -320,6 +323,32 @@ class SafetyMonitor:
         self.transitions.append(rec)
         self._event(t_s, "safety_state", **{k: v for k, v in rec.items() if k != "t_s"})
         self.state, self.state_cause = new, cause
+
+    def frame_acquired(self, frame: np.ndarray, index: int) -> None:
+        """Compute a frame's statistics (its sum, blank and saturated flags) as the pipeline takes it.
+
+        The same pure functions of the frame that :meth:`pre_step` applies when the frame
+        arrives (after the acquisition latency), computed while the frame is still in the
+        cache; :meth:`pre_step` uses them for the frame object with this index and computes
+        them itself for any other (issue 15: about 50 us per frame less in the loop).
+        """
+        frame_sum = _frame_sum(frame)
+        flags = frame_flags(frame, self.cfg, frame_sum=frame_sum) if self.image_guards else (False, False)
+        acquired = self._acquired
+        acquired[index] = (frame, frame_sum, flags)
+        if len(acquired) > 64:  # frames that never arrive (a stalled pipeline): keep the newest
+            for k in sorted(acquired)[:-64]:
+                del acquired[k]
+
+    def _acquired_stats(self, frame: np.ndarray, index: int) -> tuple[float, tuple[bool, bool]] | None:
+        """``(sum, flags)`` of :meth:`frame_acquired` for this frame object, dropping older entries."""
+        acquired = self._acquired
+        got = acquired.get(index)
+        if got is None or got[0] is not frame:
+            return None
+        for k in [k for k in acquired if k <= index]:
+            del acquired[k]
+        return got[1], got[2]
 
     def enable(self, t_s: float) -> None:
         """DISABLED -> ENABLED (the operator's "power on")."""
@@ -370,8 +399,7 @@ class SafetyMonitor:
         elif frame is self._sum_frame and obs.frame_index == self._sum_frame_index:
             frame_sum = self._frame_sum  # the same frame object as last tick: its sum is known
         else:
-            frame_sum = _frame_sum(frame)
-            self._sum_frame, self._sum_frame_index, self._frame_sum = frame, obs.frame_index, frame_sum
+            frame_sum = self._new_frame_sum(frame, obs.frame_index)
         track = q_cmd is not None and self.state != "FAULT"
         out = self._check_out
         try:
@@ -411,6 +439,14 @@ class SafetyMonitor:
             pending.add("mtm-jump")
         return self._pre_step_rest(t, obs, frame_sum, timeout, jump)
 
+    def _new_frame_sum(self, frame: np.ndarray, index: int) -> float:
+        """The sum of a frame seen for the first time (from :meth:`frame_acquired` when it was given)."""
+        pre = self._acquired_stats(frame, index)
+        self._pre_flags = None if pre is None else pre[1]
+        frame_sum = _frame_sum(frame) if pre is None else pre[0]
+        self._sum_frame, self._sum_frame_index, self._frame_sum = frame, index, frame_sum
+        return frame_sum
+
     def _pre_step_python(self, obs: Observation, q_commanded: Vec | None = None) -> Observation | None:
         """:meth:`pre_step` in Python for inputs of any type (the reference of the kernel path)."""
         t = float(obs.t_s)
@@ -422,8 +458,7 @@ class SafetyMonitor:
         elif obs.frame is self._sum_frame and obs.frame_index == self._sum_frame_index:
             frame_sum = self._frame_sum  # the same frame object as last tick: its sum is known
         else:
-            frame_sum = _frame_sum(obs.frame)
-            self._sum_frame, self._sum_frame_index, self._frame_sum = obs.frame, obs.frame_index, frame_sum
+            frame_sum = self._new_frame_sum(obs.frame, obs.frame_index)
         if not _finite(obs.t_s, obs.q, obs.qd, obs.tip_p, obs.tip_R, obs.wrench_ee, obs.wrench_t_s, obs.mtm_p,
                        obs.mtm_R, obs.mtm_v, obs.mtm_t_s, obs.frame_t_s, obs.frame_cr, frame_sum, obs.tip_force_n):
             self._pending.add("nonfinite-input")
@@ -477,7 +512,8 @@ class SafetyMonitor:
         """The image guards, the tip force and the state transitions of :meth:`pre_step`."""
         if self.image_guards and obs.frame is not None and obs.frame_index != self._frame_key:
             self._frame_key = obs.frame_index
-            self._frame_flags = frame_flags(obs.frame, self.cfg, frame_sum=frame_sum)
+            pre = self._pre_flags if obs.frame is self._sum_frame and obs.frame_index == self._sum_frame_index else None
+            self._frame_flags = frame_flags(obs.frame, self.cfg, frame_sum=frame_sum) if pre is None else pre
         if self._frame_flags[0]:
             self._pending.add("blank-frame")
         if self._frame_flags[1]:

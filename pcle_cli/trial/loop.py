@@ -246,6 +246,7 @@ class Trial:
         self._acquired_n += 1
         t_s = self.time_s
         cr = cr_score(img)  # the pipeline's score, computed before the frame is delivered
+        self.monitor.frame_acquired(img, index)  # and its statistics for the image guards, while it is in the cache
         clearance_m = self.world.clearance_m()  # truth: recorder only
         cp = mb = float("nan")
         if index % QUALITY_EVERY_FRAMES == 0:

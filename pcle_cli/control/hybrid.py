@@ -56,7 +56,7 @@ def hybrid_velocity(K_c: ArrayLike, xd_c: ArrayLike, K_a: ArrayLike, xd_a: Array
 
 
 @kernel
-def _hybrid_twist(n, xd_c, v_axial_m_s, out):  # pragma: no cover - compiled
+def _hybrid_twist(n, xd_c, v_axial_m_s, lock, out):  # pragma: no cover - compiled
     # K_c xd_c + K_a [v n; 0] with the matrices' rows written out: (I - n n^T) v_c + n n^T (v n); w_c
     va0 = n[0] * v_axial_m_s
     va1 = n[1] * v_axial_m_s
@@ -71,17 +71,18 @@ def _hybrid_twist(n, xd_c, v_axial_m_s, out):  # pragma: no cover - compiled
             ax += pa * (va0 if j == 0 else (va1 if j == 1 else va2))
         out[i] = lat + ax
     for i in range(3, 6):
-        out[i] = xd_c[i] + 0.0
+        out[i] = 0.0 if lock else xd_c[i] + 0.0
 
 
-def hybrid_twist(n: Array, xd_c: Array, v_axial_m_s: float) -> Array:
+def hybrid_twist(n: Array, xd_c: Array, v_axial_m_s: float, lock_orientation: bool = False) -> Array:
     """``K_c xd_c + K_a [v n; 0]`` (6,) for a unit normal ``n``: one kernel, no 6x6 matrices.
 
     The value of ``hybrid_velocity(*projections(n), xd_c, axial_twist(n, v))`` within rounding
     (``n`` is taken as given, already unit). ``n`` (3,) and ``xd_c`` (6,) float arrays.
+    ``lock_orientation``: the rotational part set to zero (:func:`lock_orientation` of it).
     """
     out = np.empty(6)
-    _hybrid_twist(n, xd_c, float(v_axial_m_s), out)
+    _hybrid_twist(n, xd_c, float(v_axial_m_s), bool(lock_orientation), out)
     return out
 
 

@@ -102,6 +102,53 @@ def _desired_velocity_kernel(eps: Array, theta: Array, dt_s: float, max_linear: 
             out[k], out[k + 1], out[k + 2] = out[k] * f, out[k + 1] * f, out[k + 2] * f
 
 
+@kernel
+def _teleop_twist_kernel(p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Array, params: Array, dt_s: float,
+                         max_linear: float, lock: bool, out: Array) -> int:  # pragma: no cover - compiled
+    """:meth:`TeleopMapping.twist` into ``out`` (6,): the two kernels above in one call.
+
+    ``params`` = ``[p_MTM,0 (3), p_SHER,0 (3), R^-1 (9), beta]``. Returns 1 (``out`` not
+    complete) when the rotation needs :func:`~pcle_cli.control.spatial.rodrigues` and the
+    orientation is not locked.
+    """
+    beta = params[15]
+    d0, d1, d2 = p_mtm[0] - params[0], p_mtm[1] - params[1], p_mtm[2] - params[2]
+    for i in range(3):
+        r = 6 + 3 * i
+        eps = beta * (params[r] * d0 + params[r + 1] * d1 + params[r + 2] * d2) - (p_sher[i] - params[3 + i])
+        out[i] = eps / dt_s
+    n = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    if n > max_linear:
+        f = max_linear / n
+        out[0], out[1], out[2] = out[0] * f, out[1] * f, out[2] * f
+    if lock:
+        out[3] = 0.0
+        out[4] = 0.0
+        out[5] = 0.0
+        return 0
+    A = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = R_sher[0, i] * params[6 + j] + R_sher[1, i] * params[9 + j] + R_sher[2, i] * params[12 + j]
+    E = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            E[3 * i + j] = A[i, 0] * R_mtm[0, j] + A[i, 1] * R_mtm[1, j] + A[i, 2] * R_mtm[2, j]
+    c = 0.5 * (E[0] + E[4] + E[8] - 1.0)
+    if not (-0.99 < c <= 1.0 + 1e-12):
+        return 1
+    w0 = 0.5 * (E[7] - E[5])
+    w1 = 0.5 * (E[2] - E[6])
+    w2 = 0.5 * (E[3] - E[1])
+    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if s >= 1e-12:
+        f = math.atan2(s, min(c, 1.0)) / s
+        w0, w1, w2 = w0 * f, w1 * f, w2 * f
+    for i in range(3):
+        out[3 + i] = (R_sher[i, 0] * w0 + R_sher[i, 1] * w1 + R_sher[i, 2] * w2) / dt_s
+    return 0
+
+
 def _rotvec(R: Array) -> Array:
     """:func:`~pcle_cli.control.spatial.rodrigues` of a (3, 3) float array, bit-identical to it.
 
@@ -135,6 +182,11 @@ class TeleopMapping:
         if not is_rotation(R):
             raise ValueError("R_mtm_sher must be a 3x3 proper rotation matrix")
         self.beta = float(beta)
+        #: The kernel's parameters, kept in step with the anchors and ``R_mtm_sher``:
+        #: ``[p_MTM,0 (3), p_SHER,0 (3), R^-1 (9, row-major), beta]``.
+        self._kparams = np.zeros(16)
+        self._kparams[15] = self.beta
+        self._kp_anchors: tuple[Array | None, Array | None] = (None, None)  # the anchors copied into it
         self.R_mtm_sher = R
         self._p_mtm0: Array | None = None
         self._p_sher0: Array | None = None
@@ -164,6 +216,7 @@ class TeleopMapping:
         self._R = np.array(R, dtype=float).reshape(3, 3)
         self._R_inv = self._R.T.copy()
         self._R.flags.writeable = self._R_inv.flags.writeable = False
+        self._kparams[6:15] = self._R_inv.reshape(9)
         self._R_identity = bool(np.array_equal(self._R, _I3))
 
     @property
@@ -248,6 +301,33 @@ class TeleopMapping:
             theta = rodrigues(out[6:15].reshape(3, 3))  # near pi: scipy's quaternion route
             return out[0:3], (Rs.dot(theta) if frame == "base" else theta)
         return out[0:3], out[3:6]
+
+    def twist(self, p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Array, dt_s: float,
+              max_linear_m_s: float, lock_orientation: bool) -> Array:
+        """``desired_velocity(*tracking_error(...), dt_s, max_linear_m_s)`` (6,), orientation zeroed when locked.
+
+        One kernel call for the control tick (not clutched, base frame, float64 arrays); the
+        value of the two-step Python form within rounding. Other cases go through it.
+        """
+        if (not self._clutched and self._p_mtm0 is not None and type(p_mtm) is np.ndarray
+                and type(R_mtm) is np.ndarray and type(p_sher) is np.ndarray and type(R_sher) is np.ndarray
+                and p_mtm.dtype is _F64 and R_mtm.dtype is _F64 and p_sher.dtype is _F64 and R_sher.dtype is _F64
+                and p_mtm.shape == (3,) and p_sher.shape == (3,) and R_mtm.shape == (3, 3)
+                and R_sher.shape == (3, 3)):
+            kp = self._kparams
+            if self._p_mtm0 is not self._kp_anchors[0] or self._p_sher0 is not self._kp_anchors[1]:
+                kp[0:3], kp[3:6] = self._p_mtm0, self._p_sher0  # the anchors were re-taken (or set from outside)
+                self._kp_anchors = (self._p_mtm0, self._p_sher0)
+            kp[15] = self.beta
+            out = np.empty(6)
+            if not _teleop_twist_kernel(p_mtm, R_mtm, p_sher, R_sher, self._kparams, dt_s, max_linear_m_s,
+                                        lock_orientation, out):
+                return out
+        eps, theta = self.tracking_error(p_mtm, R_mtm, p_sher, R_sher)
+        out = desired_velocity(eps, theta, dt_s, max_linear_m_s=max_linear_m_s)
+        if lock_orientation:
+            out[3:] = 0.0
+        return out
 
     def error_in_mtm(self, eps: ArrayLike, theta: ArrayLike, unscale: bool = True) -> tuple[Array, Array]:
         """Map a SHER-base tracking error into the MTM base frame (for haptics).

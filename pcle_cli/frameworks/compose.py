@@ -55,6 +55,10 @@ class HandLateral:
         """No robot command in manual mode."""
         return np.zeros(6)
 
+    def velocity_locked(self, obs: Observation, lock_orientation: bool) -> np.ndarray:
+        """:meth:`velocity` (a fresh array), its rotational part zeroed when ``lock_orientation``."""
+        return np.zeros(6)
+
 
 class AdmittanceLateral:
     """Cooperative control (paper §II-A): ``xd_ee = alpha F_ee``, mapped by ``Ad_{r,ee}``."""
@@ -75,6 +79,14 @@ class AdmittanceLateral:
         """Desired tip twist in the base frame from the measured handle wrench."""
         return admittance_velocity(self.alpha_m_s_per_n, obs.wrench_ee, obs.tip_R, obs.tip_p,
                                    alpha_rot_rad_s_per_nm=self.alpha_rad_s_per_nm)
+
+    def velocity_locked(self, obs: Observation, lock_orientation: bool) -> np.ndarray:
+        """:meth:`velocity` (a fresh array), its rotational part zeroed when ``lock_orientation``."""
+        xd = admittance_velocity(self.alpha_m_s_per_n, obs.wrench_ee, obs.tip_R, obs.tip_p,
+                                 alpha_rot_rad_s_per_nm=self.alpha_rad_s_per_nm)
+        if lock_orientation:
+            xd[3:] = 0.0
+        return xd
 
 
 class TeleopLateral:
@@ -106,6 +118,22 @@ class TeleopLateral:
         eps, theta = self.mapping.tracking_error(obs.mtm_p, obs.mtm_R, obs.tip_p, obs.tip_R)
         return desired_velocity(eps, theta, self.dt_s, max_linear_m_s=self.max_speed_m_s)
 
+    def velocity_locked(self, obs: Observation, lock_orientation: bool) -> np.ndarray:
+        """:meth:`velocity` (a fresh array), its rotational part zeroed when ``lock_orientation``.
+
+        The tracking error and the twist in one kernel (:meth:`TeleopMapping.twist`).
+        """
+        mapping = self.mapping
+        assert mapping is not None, "reset() first"
+        mtm_p, mtm_R = obs.mtm_p, obs.mtm_R
+        if mtm_p is None or mtm_R is None:
+            return np.zeros(6)
+        pedal = obs.pedal
+        mapping.clutch(pedal, mtm_p, obs.tip_p)
+        if pedal:
+            return np.zeros(6)
+        return mapping.twist(mtm_p, mtm_R, obs.tip_p, obs.tip_R, self.dt_s, self.max_speed_m_s, lock_orientation)
+
 
 # ----------------------------------------------------------------------------- axial
 
@@ -120,6 +148,11 @@ class OperatorAxial:
 
     def combine(self, obs: Observation, xd_lateral: np.ndarray) -> tuple[np.ndarray, str, dict[str, Any]]:
         """Full manual control of every direction."""
+        return xd_lateral, "operator", {}
+
+    def combine_locked(self, obs: Observation, xd_lateral: np.ndarray,
+                       lock_orientation: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """:meth:`combine` of a lateral twist already locked as asked (it is passed through)."""
         return xd_lateral, "operator", {}
 
 
@@ -185,6 +218,15 @@ class AutoFocusAxial:
 
     def combine(self, obs: Observation, xd_lateral: np.ndarray) -> tuple[np.ndarray, str, dict[str, Any]]:
         """Hybrid law ``K_c xd_c + K_a xd_a``; below T1 the operator has every direction."""
+        return self.combine_locked(obs, xd_lateral, False)
+
+    def combine_locked(self, obs: Observation, xd_lateral: np.ndarray,
+                       lock_orientation: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """:meth:`combine`, the hybrid twist's rotational part zeroed when ``lock_orientation``.
+
+        ``xd_lateral`` is the lateral twist, already locked as asked (it is passed through
+        when the operator has the axial direction).
+        """
         n = self.normal(obs)
         gate = self.gate
         if gate is not None:
@@ -207,7 +249,7 @@ class AutoFocusAxial:
         xd_c = xd_lateral
         if not (type(xd_c) is np.ndarray and xd_c.dtype == np.float64 and xd_c.shape == (6,)):
             xd_c = np.asarray(xd_c, dtype=float).reshape(6)
-        return hybrid_twist(n, xd_c, self.axial_speed_m_s), self.mode, self.info
+        return hybrid_twist(n, xd_c, self.axial_speed_m_s, lock_orientation), self.mode, self.info
 
 
 # ----------------------------------------------------------------------------- framework
@@ -223,6 +265,18 @@ class ComposedFramework:
         self.lateral: LateralKind = lateral.kind
         self.axial: AxialKind = axial.kind
         self.lock_orientation = True
+        generic_velocity = lambda obs, lock: _lock(lateral.velocity(obs), lock)  # noqa: E731
+        self._lateral_velocity = getattr(lateral, "velocity_locked", generic_velocity)
+        self._combine = getattr(axial, "combine_locked", self._combine_generic)
+
+    def _combine_generic(self, obs: Observation, xd_lat: np.ndarray,
+                         lock: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """An axial source without ``combine_locked``: its twist as an array, locked."""
+        xd, mode, info = self.axial_source.combine(obs, xd_lat)
+        xd = np.asarray(xd, dtype=float)
+        if not (xd is xd_lat and lock):  # a passed-through twist is our locked copy already
+            xd = _lock(xd, lock)
+        return xd, mode, info
 
     def reset(self, context: FrameworkContext, obs: Observation) -> None:
         """Reset both sources for a new trial."""
@@ -234,11 +288,8 @@ class ComposedFramework:
         """One control tick: lateral twist, then the axial decision and the hybrid law."""
         if not isinstance(obs, Observation):
             raise TypeError(f"{self.name}: step() takes an Observation (measurements only), got {type(obs).__name__}")
-        xd_lat = _lock(self.lateral_source.velocity(obs), self.lock_orientation)
-        xd, mode, info = self.axial_source.combine(obs, xd_lat)
-        xd = np.asarray(xd, dtype=float)
-        if not (xd is xd_lat and self.lock_orientation):  # a passed-through twist is our locked copy already
-            xd = _lock(xd, self.lock_orientation)
+        lock = self.lock_orientation
+        xd, mode, info = self._combine(obs, self._lateral_velocity(obs, lock), lock)
         return Command(xd_des=xd, axial_mode=mode, info=info)
 
 

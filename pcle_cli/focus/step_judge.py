@@ -37,12 +37,12 @@ and the step's velocity is held until the next frame (what pcle did with zero la
 
 from __future__ import annotations
 
-import bisect
 import math
-from collections import deque
 from typing import Literal
 
 import numpy as np
+
+from pcle_cli.jit import kernel
 
 StepJudgement = Literal["after-step", "printed"]
 STEP_JUDGEMENTS: tuple[str, ...] = ("after-step", "printed")
@@ -60,15 +60,78 @@ NO_STEP = -(2**62)
 _F64 = np.dtype(np.float64)
 
 
-def _floats3(v: np.ndarray) -> list[float]:
-    """A 3-vector as three Python floats."""
+#: The pose ring's state (an int64 array): first entry, number of entries, status of the last
+#: record (0 recorded, 1 ring full, 2 degenerate shaft normal), kept history [ticks].
+_HEAD, _COUNT, _STATUS, _HISTORY = 0, 1, 2, 3
+_NO_R = np.zeros((3, 3))
+
+
+def _vec3(v: np.ndarray) -> np.ndarray:
+    """A 3-vector as a float64 array (the array itself when it is one)."""
     if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
-        return v.tolist()
-    return np.asarray(v, dtype=float).reshape(3).tolist()
+        return v
+    return np.asarray(v, dtype=float).reshape(3)
 
 
-def _tick_of(pose: tuple[int, tuple[float, float, float]]) -> int:
-    return pose[0]
+@kernel
+def _record_pose(tick, p, n, R, shaft, ring, rt, rp):  # pragma: no cover - compiled
+    """Append ``(tick, p)`` to the pose ring, drop what is older than the history, return ``n . p``.
+
+    ``shaft``: the normal is minus the shaft direction ``R[:, 2]``, normalised, written into
+    ``n`` (a degenerate shaft records nothing: status 2). A full ring records nothing (status 1);
+    the caller grows it and calls again. NaN is returned whenever nothing was recorded.
+    """
+    if shaft:
+        x = R[0, 2]
+        y = R[1, 2]
+        z = R[2, 2]
+        norm = math.sqrt(x * x + y * y + z * z)
+        if not (math.isfinite(norm) and norm >= 1e-12):
+            ring[2] = 2
+            return math.nan
+        n[0] = -x / norm
+        n[1] = -y / norm
+        n[2] = -z / norm
+    head = ring[0]
+    count = ring[1]
+    cap = rt.shape[0]
+    if count == cap:
+        ring[2] = 1
+        return math.nan
+    i = (head + count) % cap
+    rt[i] = tick
+    rp[i, 0] = p[0]
+    rp[i, 1] = p[1]
+    rp[i, 2] = p[2]
+    count += 1
+    oldest = tick - ring[3]
+    while count > 2 and rt[(head + 1) % cap] < oldest:
+        head = (head + 1) % cap
+        count -= 1
+    ring[0] = head
+    ring[1] = count
+    ring[2] = 0
+    return n[0] * p[0] + n[1] * p[1] + n[2] * p[2]  # n . p (the order of a 3-term dot)
+
+
+@kernel
+def _pose_index(tick, ring, rt):  # pragma: no cover - compiled
+    """Ring index of the pose at the latest tick at or before ``tick`` in recording order (the oldest if none).
+
+    The entries are scanned in the order recorded up to the first later tick (with ticks in
+    order: the last one at or before ``tick``).
+    """
+    head = ring[0]
+    count = ring[1]
+    cap = rt.shape[0]
+    best = head
+    for k in range(count):
+        i = (head + k) % cap
+        if rt[i] <= tick:
+            best = i
+        else:
+            break
+    return best
 
 
 def clock_hz_of(control_dt_s: float, frame_dt_s: float) -> int:
@@ -138,8 +201,12 @@ class StepGate:
 
     def reset(self) -> None:
         """No step in progress, no pose history."""
-        self._poses: deque[tuple[int, tuple[float, float, float]]] = deque()
-        self._sorted = True  # whether the recorded ticks are non-decreasing
+        # the pose history: a ring of ticks and positions, allocated here (grown if it fills)
+        cap = max(16, 2 * (self.history_ticks // self.control_ticks) + 16)
+        self._rt = np.zeros(cap, dtype=np.int64)
+        self._rp = np.zeros((cap, 3))
+        self._ring = np.zeros(4, dtype=np.int64)
+        self._ring[_HISTORY] = self.history_ticks
         #: Control ticks left of the step being carried out, and its axial velocity [m/s].
         self.ticks_left = 0
         self.speed_m_s = 0.0
@@ -158,18 +225,51 @@ class StepGate:
 
     # ------------------------------------------------------------------ per control tick
 
+    @property
+    def _poses(self) -> list[tuple[int, tuple[float, float, float]]]:
+        """The pose history, oldest first: ``(tick, (x, y, z))`` (a copy)."""
+        head, count = int(self._ring[_HEAD]), int(self._ring[_COUNT])
+        idx = [(head + k) % len(self._rt) for k in range(count)]
+        return [(int(self._rt[i]), tuple(self._rp[i].tolist())) for i in idx]
+
+    def _grow(self) -> None:
+        """Double the pose ring, oldest entry first."""
+        head, count = int(self._ring[_HEAD]), int(self._ring[_COUNT])
+        idx = (head + np.arange(count)) % len(self._rt)
+        rt, rp = np.zeros(2 * len(self._rt), dtype=np.int64), np.zeros((2 * len(self._rt), 3))
+        rt[:count], rp[:count] = self._rt[idx], self._rp[idx]
+        self._rt, self._rp = rt, rp
+        self._ring[_HEAD] = 0
+
     def track(self, t_s: float, tip_p_m: np.ndarray, normal: np.ndarray) -> None:
         """Record the measured tip position of this control tick; detect when a step has settled."""
         tick = int(round(float(t_s) * self.clock_hz))  # self.ticks(t_s)
-        px, py, pz = _floats3(tip_p_m)
-        poses = self._poses
-        if poses and tick < poses[-1][0]:
-            self._sorted = False  # times handed out of order: pose_at scans as it always did
-        poses.append((tick, (px, py, pz)))  # a tuple of floats: nothing the caller holds
-        while len(poses) > 2 and poses[1][0] < tick - self.history_ticks:
-            poses.popleft()
-        nx, ny, nz = _floats3(normal)
-        axial = nx * px + ny * py + nz * pz  # n . p (the order of a 3-term dot)
+        p, n = _vec3(tip_p_m), _vec3(normal)
+        axial = _record_pose(tick, p, n, _NO_R, False, self._ring, self._rt, self._rp)
+        while axial != axial and self._ring[_STATUS] == 1:  # the ring is full
+            self._grow()
+            axial = _record_pose(tick, p, n, _NO_R, False, self._ring, self._rt, self._rp)
+        self._settle(tick, axial)
+
+    def track_shaft(self, t_s: float, tip_p_m: np.ndarray, tip_R: np.ndarray, normal_out: np.ndarray) -> bool:
+        """:meth:`track` with the normal minus the shaft direction ``tip_R[:, 2]``, normalised, written to ``normal_out``.
+
+        ``tip_p_m`` (3,), ``tip_R`` (3, 3) and ``normal_out`` (3,) float64 arrays. Returns
+        False, recording nothing, when the shaft direction is zero or not finite.
+        """
+        tick = int(round(float(t_s) * self.clock_hz))
+        axial = _record_pose(tick, tip_p_m, normal_out, tip_R, True, self._ring, self._rt, self._rp)
+        if axial != axial:
+            while self._ring[_STATUS] == 1:
+                self._grow()
+                axial = _record_pose(tick, tip_p_m, normal_out, tip_R, True, self._ring, self._rt, self._rp)
+            if self._ring[_STATUS] == 2:
+                return False
+        self._settle(tick, axial)
+        return True
+
+    def _settle(self, tick: int, axial: float) -> None:
+        """Whether the step has been carried out, from this tick's axial position ``n . p``."""
         if self.done_tick is None and self.ticks_left == 0 and tick >= self._cmd_end_tick:
             moved = math.inf if self._axial_prev is None else abs(axial - self._axial_prev)
             if moved < self.resolution_m or tick >= self._cmd_end_tick + self.settle_limit_ticks:
@@ -194,22 +294,9 @@ class StepGate:
 
     def pose_at(self, t_s: float) -> np.ndarray:
         """The measured tip position at the latest control tick at or before ``t_s`` (the oldest kept if none)."""
-        tick = self.ticks(t_s)
-        poses = self._poses
-        if not poses:
+        if not self._ring[_COUNT]:
             raise ValueError("step gate: no pose recorded yet; call track() first")
-        if self._sorted:  # ticks non-decreasing: the last one at or before ``tick`` by bisection
-            i = bisect.bisect_right(poses, tick, key=_tick_of) - 1
-            return np.array(poses[max(i, 0)][1])
-        best = None
-        for t, p in poses:
-            if t <= tick:
-                best = p
-            else:
-                break
-        if best is None:
-            best = poses[0][1]
-        return np.array(best)
+        return self._rp[_pose_index(self.ticks(t_s), self._ring, self._rt)].copy()
 
     def start_step(self, t_s: float, delta_m: float) -> None:
         """Carry out ``delta_m`` along the normal from this control tick on (zero: nothing to judge)."""

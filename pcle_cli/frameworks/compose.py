@@ -33,6 +33,9 @@ from pcle_cli.focus.step_judge import StepGate
 from pcle_cli.frameworks.base import AxialKind, Command, FrameworkContext, LateralKind, Observation
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
     if lock_orientation:
         xd = xd.copy()
@@ -180,6 +183,7 @@ class AutoFocusAxial:
     axial_speed_m_s: float = 0.0
     mode: str = "operator"
     info: dict[str, Any] = field(default_factory=dict)
+    _shaft_normal: bool = False
 
     def reset(self, context: FrameworkContext, obs: Observation) -> None:
         """Build the axial controller for the chosen variant (optimizer, prior, combined)."""
@@ -196,6 +200,7 @@ class AutoFocusAxial:
         self.last_frame_index = -1
         self.axial_speed_m_s = 0.0
         self.mode = "operator"
+        self._shaft_normal = getattr(self.controller, "model", None) is None
 
     def normal(self, obs: Observation) -> np.ndarray:
         """Tissue normal estimate from what the controller can know (DESIGN §3)."""
@@ -227,10 +232,19 @@ class AutoFocusAxial:
         ``xd_lateral`` is the lateral twist, already locked as asked (it is passed through
         when the operator has the axial direction).
         """
-        n = self.normal(obs)
         gate = self.gate
-        if gate is not None:
-            gate.track(obs.t_s, obs.tip_p, n)
+        tip_p, tip_R = obs.tip_p, obs.tip_R
+        if (gate is not None and self._shaft_normal and type(tip_R) is np.ndarray and type(tip_p) is np.ndarray
+                and tip_R.dtype is _F64 and tip_p.dtype is _F64 and tip_R.shape == (3, 3) and tip_p.shape == (3,)):
+            # no prior model: the normal (minus the shaft) and the gate's record in one kernel
+            n = np.empty(3)
+            if not gate.track_shaft(obs.t_s, tip_p, tip_R, n):
+                n = self.normal(obs)
+                gate.track(obs.t_s, tip_p, n)
+        else:
+            n = self.normal(obs)
+            if gate is not None:
+                gate.track(obs.t_s, tip_p, n)
         if obs.frame_index != self.last_frame_index and obs.frame is not None:
             self.last_frame_index = obs.frame_index
             if gate is None:

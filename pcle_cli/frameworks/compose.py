@@ -26,14 +26,27 @@ from typing import Any
 import numpy as np
 
 from pcle_cli.control.admittance import admittance_velocity
-from pcle_cli.control.hybrid import hybrid_twist
+from pcle_cli.control.hybrid import _hybrid_twist, hybrid_twist
 from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
-from pcle_cli.focus.step_judge import StepGate
+from pcle_cli.focus.step_judge import _STATUS as _GATE_STATUS
+from pcle_cli.focus.step_judge import StepGate, _record_pose
 from pcle_cli.frameworks.base import AxialKind, Command, FrameworkContext, LateralKind, Observation
+from pcle_cli.jit import kernel
 
 
 _F64 = np.dtype(np.float64)
+
+
+@kernel
+def _autofocus_tick(tick, tip_p, tip_R, xd_c, speed_m_s, lock, ring, rt, rp, n, out):  # pragma: no cover - compiled
+    """:class:`AutoFocusAxial` between decisions: the shaft normal into ``n``, the gate's record,
+    the hybrid twist into ``out``; returns ``n . p`` (NaN with nothing done when the gate's
+    record failed: a full ring or a degenerate shaft)."""
+    axial = _record_pose(tick, tip_p, n, tip_R, True, ring, rt, rp)
+    if ring[2] == 0:
+        _hybrid_twist(n, xd_c, speed_m_s, lock, out)
+    return axial
 
 
 def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
@@ -234,9 +247,27 @@ class AutoFocusAxial:
         """
         gate = self.gate
         tip_p, tip_R = obs.tip_p, obs.tip_R
-        if (gate is not None and self._shaft_normal and type(tip_R) is np.ndarray and type(tip_p) is np.ndarray
-                and tip_R.dtype is _F64 and tip_p.dtype is _F64 and tip_R.shape == (3, 3) and tip_p.shape == (3,)):
+        new_frame = obs.frame_index != self.last_frame_index and obs.frame is not None
+        fast = (gate is not None and self._shaft_normal and type(tip_R) is np.ndarray and type(tip_p) is np.ndarray
+                and tip_R.dtype is _F64 and tip_p.dtype is _F64 and tip_R.shape == (3, 3) and tip_p.shape == (3,))
+        if fast and not new_frame and self.mode != "operator" and type(xd_lateral) is np.ndarray \
+                and xd_lateral.dtype is _F64 and xd_lateral.shape == (6,):
+            # a tick between decisions while the robot has the axial direction: the normal, the
+            # gate's record and the hybrid twist in one kernel (the gate's speed read before its tick)
+            assert gate is not None
+            tick = int(round(float(obs.t_s) * gate.clock_hz))
+            speed = gate.speed_m_s if gate.ticks_left > 0 else 0.0
+            n = np.empty(3)
+            out = np.empty(6)
+            axial = _autofocus_tick(tick, tip_p, tip_R, xd_lateral, speed, lock_orientation, gate._ring, gate._rt,
+                                    gate._rp, n, out)
+            if axial == axial or gate._ring[_GATE_STATUS] == 0:  # recorded (else: the slow path below)
+                gate._settle(tick, axial)
+                self.axial_speed_m_s = gate.velocity()
+                return out, self.mode, self.info
+        if fast:
             # no prior model: the normal (minus the shaft) and the gate's record in one kernel
+            assert gate is not None
             n = np.empty(3)
             if not gate.track_shaft(obs.t_s, tip_p, tip_R, n):
                 n = self.normal(obs)
@@ -245,7 +276,7 @@ class AutoFocusAxial:
             n = self.normal(obs)
             if gate is not None:
                 gate.track(obs.t_s, tip_p, n)
-        if obs.frame_index != self.last_frame_index and obs.frame is not None:
+        if new_frame:
             self.last_frame_index = obs.frame_index
             if gate is None:
                 decision = self._decide(obs, obs.tip_p, n, xd_lateral)

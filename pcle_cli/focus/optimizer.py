@@ -38,10 +38,10 @@ monitor relies on as well).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
-import numpy as np
 
 from pcle_cli.errors import ConfigError
 from pcle_cli.profile import FocusConfig
@@ -89,7 +89,14 @@ def axial_velocity_m_s(decision: AxialDecision, dt_s: float = FRAME_DT_S) -> flo
 
 
 def _sign(v: float) -> float:
-    return float(np.sign(v))
+    """``float(np.sign(v))`` on a Python float: 1, -1, 0 for either zero, NaN for NaN."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else (0.0 if v == 0.0 else math.nan))
+
+
+def clip_float(v: float, lo: float, hi: float) -> float:
+    """``float(np.clip(v, lo, hi))`` on Python floats (NaN stays NaN, a signed zero inside stays)."""
+    r = lo if v < lo else v
+    return hi if r > hi else r
 
 
 class ImageOptimizer:
@@ -123,7 +130,8 @@ class ImageOptimizer:
         self.step_prev_m = 0.0
 
     def _clip(self, delta_m: float) -> float:
-        return float(np.clip(delta_m, -self.max_step_m, self.max_step_m))
+        m = self.max_step_m
+        return clip_float(float(delta_m), -m, m)
 
     def observe(self, q: float, x_axial_m: float, step_m: float = 0.0) -> None:
         """Record a frame without deciding (when another law chose the step ``step_m``).
@@ -139,7 +147,7 @@ class ImageOptimizer:
         """Decide ΔX_des,a for the frame of quality ``q`` taken at axial position ``x_axial_m``."""
         q = float(q)
         x = float(x_axial_m)
-        if not (np.isfinite(q) and np.isfinite(x)):
+        if not (math.isfinite(q) and math.isfinite(x)):
             raise ConfigError(f"image optimizer: q and x_axial_m must be finite, got q={q}, x={x}")
         first = self.q_prev is None or self.x_prev_m is None
         dq = 0.0 if first else q - self.q_prev  # type: ignore[operator]

@@ -50,7 +50,7 @@ from typing import Literal
 import numpy as np
 
 from pcle_cli.errors import ConfigError, ModelError
-from pcle_cli.focus.optimizer import FRAME_DT_S, AxialDecision, ImageOptimizer
+from pcle_cli.focus.optimizer import FRAME_DT_S, AxialDecision, ImageOptimizer, clip_float
 from pcle_cli.focus.prior_model import QuadricModel
 from pcle_cli.focus.region import Region
 from pcle_cli.profile import FocusConfig
@@ -142,7 +142,8 @@ class PriorFocus:
         return self._unit(fallback)
 
     def _bounded(self, delta_m: float) -> float:
-        return float(np.clip(delta_m, -self.max_step_m, self.max_step_m))
+        m = self.max_step_m
+        return clip_float(float(delta_m), -m, m)
 
     def _guard(self, dec: AxialDecision, p: np.ndarray) -> AxialDecision:
         if dec.delta_m >= 0 or self.model is None:

@@ -302,6 +302,19 @@ class TeleopMapping:
             return out[0:3], (Rs.dot(theta) if frame == "base" else theta)
         return out[0:3], out[3:6]
 
+    def kernel_params(self) -> Array:
+        """The parameters of :func:`_teleop_twist_kernel` for the current anchors and ``beta`` (anchored first).
+
+        ``[p_MTM,0 (3), p_SHER,0 (3), R^-1 (9, row-major), beta]``; a buffer of the mapping,
+        kept for kernels of the tick (not to be kept by a caller).
+        """
+        kp = self._kparams
+        if self._p_mtm0 is not self._kp_anchors[0] or self._p_sher0 is not self._kp_anchors[1]:
+            kp[0:3], kp[3:6] = self._p_mtm0, self._p_sher0  # the anchors were re-taken (or set from outside)
+            self._kp_anchors = (self._p_mtm0, self._p_sher0)
+        kp[15] = self.beta
+        return kp
+
     def twist(self, p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Array, dt_s: float,
               max_linear_m_s: float, lock_orientation: bool) -> Array:
         """``desired_velocity(*tracking_error(...), dt_s, max_linear_m_s)`` (6,), orientation zeroed when locked.
@@ -314,13 +327,8 @@ class TeleopMapping:
                 and p_mtm.dtype is _F64 and R_mtm.dtype is _F64 and p_sher.dtype is _F64 and R_sher.dtype is _F64
                 and p_mtm.shape == (3,) and p_sher.shape == (3,) and R_mtm.shape == (3, 3)
                 and R_sher.shape == (3, 3)):
-            kp = self._kparams
-            if self._p_mtm0 is not self._kp_anchors[0] or self._p_sher0 is not self._kp_anchors[1]:
-                kp[0:3], kp[3:6] = self._p_mtm0, self._p_sher0  # the anchors were re-taken (or set from outside)
-                self._kp_anchors = (self._p_mtm0, self._p_sher0)
-            kp[15] = self.beta
             out = np.empty(6)
-            if not _teleop_twist_kernel(p_mtm, R_mtm, p_sher, R_sher, self._kparams, dt_s, max_linear_m_s,
+            if not _teleop_twist_kernel(p_mtm, R_mtm, p_sher, R_sher, self.kernel_params(), dt_s, max_linear_m_s,
                                         lock_orientation, out):
                 return out
         eps, theta = self.tracking_error(p_mtm, R_mtm, p_sher, R_sher)

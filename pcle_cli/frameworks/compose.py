@@ -27,7 +27,7 @@ import numpy as np
 
 from pcle_cli.control.admittance import admittance_velocity
 from pcle_cli.control.hybrid import _hybrid_twist, hybrid_twist
-from pcle_cli.control.teleop import TeleopMapping, desired_velocity
+from pcle_cli.control.teleop import TeleopMapping, _teleop_twist_kernel, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
 from pcle_cli.focus.step_judge import _STATUS as _GATE_STATUS
 from pcle_cli.focus.step_judge import StepGate, _record_pose
@@ -54,6 +54,32 @@ def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
         xd = xd.copy()
         xd[3:] = 0.0
     return xd
+
+
+@kernel
+def _teleop_autofocus_tick(p_mtm, R_mtm, tip_p, tip_R, kp, sc, ring, rt, rp, out):  # pragma: no cover - compiled
+    """A hybrid-teleop tick between decisions: the teleop twist, then :func:`_autofocus_tick`.
+
+    ``sc`` = ``[dt_s, max_linear_m_s, axial speed, lock, tick, n (3), xd_lateral (6), hybrid]``
+    (``hybrid`` 0: the operator has the axial direction, ``out`` is the lateral twist); the
+    axial position ``n . p`` is written back into ``sc[4]``. Returns 0, or 1 (the rotation needs
+    the Python path) or 2 (the gate's record failed), with nothing recorded, ``out`` unwritten.
+    """
+    lock = sc[3] != 0.0
+    xd = sc[8:14]
+    if _teleop_twist_kernel(p_mtm, R_mtm, tip_p, tip_R, kp, sc[0], sc[1], lock, xd):
+        return 1
+    n = sc[5:8]
+    axial = _record_pose(np.int64(sc[4]), tip_p, n, tip_R, True, ring, rt, rp)
+    if ring[2] != 0:
+        return 2
+    if sc[14] != 0.0:
+        _hybrid_twist(n, xd, sc[2], lock, out)
+    else:
+        for i in range(6):
+            out[i] = xd[i]
+    sc[4] = axial
+    return 0
 
 
 # ----------------------------------------------------------------------------- lateral
@@ -313,6 +339,8 @@ class ComposedFramework:
         generic_velocity = lambda obs, lock: _lock(lateral.velocity(obs), lock)  # noqa: E731
         self._lateral_velocity = getattr(lateral, "velocity_locked", generic_velocity)
         self._combine = getattr(axial, "combine_locked", self._combine_generic)
+        self._teleop_autofocus = type(lateral) is TeleopLateral and type(axial) is AutoFocusAxial
+        self._scratch = np.zeros(15)  # _teleop_autofocus_tick's scalars and work space
 
     def _combine_generic(self, obs: Observation, xd_lat: np.ndarray,
                          lock: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
@@ -334,8 +362,53 @@ class ComposedFramework:
         if not isinstance(obs, Observation):
             raise TypeError(f"{self.name}: step() takes an Observation (measurements only), got {type(obs).__name__}")
         lock = self.lock_orientation
+        if self._teleop_autofocus:
+            done = self._teleop_autofocus_step(obs, lock)
+            if done is not None:
+                return done
         xd, mode, info = self._combine(obs, self._lateral_velocity(obs, lock), lock)
         return Command(xd_des=xd, axial_mode=mode, info=info)
+
+    def _teleop_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
+        """Hybrid-teleop between decisions: one kernel.
+
+        The value of ``AutoFocusAxial.combine_locked(obs, TeleopLateral.velocity_locked(obs))``
+        (within rounding) when the pedal is up, no new frame is to be judged, the normal is the
+        shaft's and the arrays are float64; ``None`` (nothing done but the clutch, which is
+        idempotent) otherwise.
+        """
+        lat, ax = self.lateral_source, self.axial_source
+        gate, mtm_p, mtm_R = ax.gate, obs.mtm_p, obs.mtm_R
+        if (gate is None or not ax._shaft_normal or obs.pedal or mtm_p is None
+                or mtm_R is None or (obs.frame_index != ax.last_frame_index and obs.frame is not None)):
+            return None
+        tip_p, tip_R = obs.tip_p, obs.tip_R
+        if not (type(mtm_p) is np.ndarray and type(mtm_R) is np.ndarray and type(tip_p) is np.ndarray
+                and type(tip_R) is np.ndarray and mtm_p.dtype is _F64 and mtm_R.dtype is _F64
+                and tip_p.dtype is _F64 and tip_R.dtype is _F64 and mtm_p.shape == (3,) and tip_p.shape == (3,)
+                and mtm_R.shape == (3, 3) and tip_R.shape == (3, 3)):
+            return None
+        mapping = lat.mapping
+        assert mapping is not None, "reset() first"
+        mapping.clutch(False, mtm_p, tip_p)
+        tick = int(round(float(obs.t_s) * gate.clock_hz))
+        sc = self._scratch
+        sc[0] = lat.dt_s
+        sc[1] = lat.max_speed_m_s
+        sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
+        sc[3] = 1.0 if lock else 0.0
+        sc[4] = tick
+        hybrid = ax.mode != "operator"
+        sc[14] = 1.0 if hybrid else 0.0
+        out = np.empty(6)
+        if _teleop_autofocus_tick(mtm_p, mtm_R, tip_p, tip_R, mapping.kernel_params(), sc, gate._ring, gate._rt,
+                                  gate._rp, out):
+            return None
+        gate._settle(tick, sc.item(4))
+        if not hybrid:
+            return Command(xd_des=out, axial_mode="operator", info=ax.info)
+        ax.axial_speed_m_s = gate.velocity()
+        return Command(xd_des=out, axial_mode=ax.mode, info=ax.info)
 
 
 def manual() -> ComposedFramework:

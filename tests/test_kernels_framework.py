@@ -1,0 +1,149 @@
+"""The compiled paths of the frameworks' tick against their Python references.
+
+- :meth:`TeleopMapping.twist` (one kernel) against ``desired_velocity(*tracking_error(...))``;
+- the step gate's pose ring (a preallocated ring, grown when full) against the former deque;
+- the hybrid-teleop tick fused into one kernel (``ComposedFramework._teleop_autofocus_step``)
+  against the same framework through its sources' Python paths, over a closed-loop trace;
+- Algorithm 1's clip and sign on floats against ``np.clip`` and ``np.sign``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pcle_cli.control.teleop import TeleopMapping, desired_velocity
+from pcle_cli.focus.optimizer import _sign, clip_float
+from pcle_cli.focus.step_judge import StepGate
+from pcle_cli.frameworks.base import FrameworkContext, Observation
+from pcle_cli.frameworks.compose import hybrid_teleop
+from pcle_cli.profile import load_profile
+
+
+@pytest.mark.parametrize("lock", [True, False])
+def test_teleop_twist_equals_the_two_step_python_form(lock: bool) -> None:
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        R_ms = Rotation.from_rotvec(rng.normal(size=3)).as_matrix() if k % 3 else np.eye(3)
+        m = TeleopMapping(0.015, R_ms)
+        m.anchor(rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3))
+        p_mtm, p_sher = rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3)
+        R_mtm = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        R_sher = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        if k % 7 == 0:  # near pi: the closed form hands over to rodrigues
+            R_mtm = R_ms @ R_sher @ Rotation.from_rotvec([0.0, 0.0, np.pi - 1e-4]).as_matrix()
+        limit = [1e-3, 2e-3, np.inf][k % 3]
+        eps, theta = m.tracking_error(p_mtm, R_mtm, p_sher, R_sher)
+        want = desired_velocity(eps, theta, 0.005, max_linear_m_s=limit)
+        if lock:
+            want[3:] = 0.0
+        got = m.twist(p_mtm, R_mtm, p_sher, R_sher, 0.005, limit, lock)
+        scale = np.abs(want).max() + 1e-300
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12 * scale)
+        if lock:
+            assert np.all(got[3:] == 0.0)
+        m.anchor(p_mtm, p_sher)  # re-anchored: the kernel's parameters follow
+        np.testing.assert_allclose(m.twist(p_mtm, R_mtm, p_sher, R_sher, 0.005, limit, True)[:3], 0.0, atol=1e-18)
+
+
+def test_teleop_twist_follows_anchors_set_from_outside_and_a_new_beta() -> None:
+    m = TeleopMapping(0.015)
+    m.anchor(np.zeros(3), np.zeros(3))
+    m.twist(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), 0.005, np.inf, True)
+    m._p_mtm0 = np.array([0.01, 0.0, 0.0])  # as the MTM device kernel writes back a new anchor
+    m.beta = 0.03
+    got = m.twist(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), 0.005, np.inf, True)
+    np.testing.assert_allclose(got, [-0.03 * 0.01 / 0.005, 0, 0, 0, 0, 0], rtol=1e-14)
+    m.clutch(True, np.zeros(3), np.array([1e-3, 0.0, 0.0]))  # clutched: the held position, through Python
+    np.testing.assert_allclose(m.twist(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), 0.005, np.inf, True),
+                               [1e-3 / 0.005, 0, 0, 0, 0, 0], rtol=1e-14)
+
+
+def _deque_reference(calls: list[tuple[int, np.ndarray]], history: int) -> list[tuple[int, tuple[float, ...]]]:
+    poses: deque[tuple[int, tuple[float, ...]]] = deque()
+    for tick, p in calls:
+        poses.append((tick, tuple(p.tolist())))
+        while len(poses) > 2 and poses[1][0] < tick - history:
+            poses.popleft()
+    return list(poses)
+
+
+def test_pose_ring_keeps_what_the_deque_kept_and_grows() -> None:
+    rng = np.random.default_rng(4)
+    gate = StepGate(0.01, 1 / 60, 0.005, 1e-6, 5e-6, clock_hz=600)
+    cap = len(gate._rt)
+    calls = []
+    ticks = np.concatenate([np.arange(0, 900, 3), np.full(3 * cap, 900), np.arange(903, 2000, 3),
+                            rng.integers(0, 2000, 200)])  # in order, many on one tick (the ring fills), out of order
+    for tick in ticks:
+        p = rng.normal(size=3)
+        gate.track(int(tick) / 600, p, np.array([0.0, 0.0, 1.0]))
+        calls.append((gate.ticks(int(tick) / 600), p))
+        if len(calls) % 97 == 0:
+            assert gate._poses == _deque_reference(calls, gate.history_ticks)
+    assert len(gate._rt) > cap  # it grew
+    assert gate._poses == _deque_reference(calls, gate.history_ticks)
+
+
+def _trace_observations(seconds: float = 6.0) -> list[Observation]:
+    """A hybrid-teleop observation stream: the MTM sweeps, the clearance wanders, frames at 60 Hz with latency."""
+    rng = np.random.default_rng(5)
+    R = np.diag([1.0, -1.0, -1.0])
+    obs, shown = [], (None, -1.0, -1, 0.0)
+    for k in range(int(seconds * 200)):
+        t = k * 0.005
+        if k % 3 == 0 and k >= 6:
+            j = k // 3 - 2
+            cr = 0.2 + 0.3 * (0.5 + 0.5 * np.sin(0.7 * j * 0.0167)) + rng.normal(0, 0.01)
+            shown = (np.zeros((4, 4), np.float32), (j - 0) / 60.0, j, float(cr))
+        tip = np.array([1e-3 * np.sin(t), 1e-3 * np.cos(0.7 * t), 0.0107 + 50e-6 * np.sin(1.3 * t)])
+        mtm = np.array([0.05 * np.sin(0.5 * t), 0.03 * t, 0.01 * np.cos(t)])
+        pedal = 2.0 < t < 2.4
+        R_mtm = Rotation.from_rotvec([0.1 * np.sin(t), 0.05, 0.0]).as_matrix() @ R  # near the probe's
+        obs.append(Observation(t_s=t, q=np.zeros(5), qd=np.zeros(5), tip_p=tip, tip_R=R, wrench_ee=np.zeros(6),
+                               wrench_t_s=t, mtm_p=mtm, mtm_R=R_mtm, mtm_v=np.zeros(3), mtm_t_s=t, pedal=pedal,
+                               frame=shown[0], frame_t_s=shown[1], frame_index=shown[2], frame_cr=shown[3]))
+    return obs
+
+
+@pytest.mark.parametrize("lock", [True, False])
+def test_fused_hybrid_teleop_tick_equals_the_sources_python_paths(lock: bool) -> None:
+    prof = load_profile("default", {"control.lock_orientation": lock})
+    ctx = FrameworkContext(prof, 0.005, 1 / 60, clock_hz=600)
+    trace = _trace_observations()
+    fused, plain = hybrid_teleop(), hybrid_teleop()
+    plain._teleop_autofocus = False
+    fused.reset(ctx, trace[0])
+    plain.reset(ctx, trace[0])
+    taken = 0
+    original = fused._teleop_autofocus_step
+
+    def counting(obs: Observation, lk: bool):  # type: ignore[no-untyped-def]
+        nonlocal taken
+        out = original(obs, lk)
+        taken += out is not None
+        return out
+
+    fused._teleop_autofocus_step = counting  # type: ignore[method-assign]
+    modes = set()
+    for o in trace:
+        a, b = fused.step(o), plain.step(o)
+        assert a.axial_mode == b.axial_mode and a.info == b.info
+        np.testing.assert_allclose(a.xd_des, b.xd_des, rtol=0.0, atol=1e-12 * (np.abs(b.xd_des).max() + 1e-9))
+        modes.add(a.axial_mode)
+    ga, gb = fused.axial_source.gate, plain.axial_source.gate
+    assert (ga.done_tick, ga.ticks_left, ga._axial_prev) == (gb.done_tick, gb.ticks_left, gb._axial_prev)
+    assert ga._poses == gb._poses
+    assert taken > len(trace) // 3 and "operator" in modes and len(modes) > 1, (taken, modes)
+
+
+def test_float_clip_and_sign_equal_numpy() -> None:
+    vals = [0.0, -0.0, 1e-6, -1e-6, 3e-5, -3e-5, 1e300, -np.inf, np.inf, np.nan, 2e-5, -2e-5]
+    for v in vals:
+        got, want = _sign(v), float(np.sign(v))
+        assert (got == want and np.signbit(got) == np.signbit(want)) or (np.isnan(got) and np.isnan(want))
+        got, want = clip_float(v, -2e-5, 2e-5), float(np.clip(v, -2e-5, 2e-5))
+        assert (got == want and np.signbit(got) == np.signbit(want)) or (np.isnan(got) and np.isnan(want))

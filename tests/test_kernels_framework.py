@@ -2,7 +2,7 @@
 
 - :meth:`TeleopMapping.twist` (one kernel) against ``desired_velocity(*tracking_error(...))``;
 - the step gate's pose ring (a preallocated ring, grown when full) against the former deque;
-- the hybrid-teleop tick fused into one kernel (``ComposedFramework._teleop_autofocus_step``)
+- the hybrid-teleop and hybrid-cooperative ticks fused into one kernel (``ComposedFramework._fused_step``)
   against the same framework through its sources' Python paths, over a closed-loop trace;
 - Algorithm 1's clip and sign on floats against ``np.clip`` and ``np.sign``.
 """
@@ -19,7 +19,7 @@ from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.optimizer import _sign, clip_float
 from pcle_cli.focus.step_judge import StepGate
 from pcle_cli.frameworks.base import FrameworkContext, Observation
-from pcle_cli.frameworks.compose import hybrid_teleop
+from pcle_cli.frameworks.compose import hybrid_cooperative, hybrid_teleop
 from pcle_cli.profile import load_profile
 
 
@@ -103,23 +103,24 @@ def _trace_observations(seconds: float = 6.0) -> list[Observation]:
         mtm = np.array([0.05 * np.sin(0.5 * t), 0.03 * t, 0.01 * np.cos(t)])
         pedal = 2.0 < t < 2.4
         R_mtm = Rotation.from_rotvec([0.1 * np.sin(t), 0.05, 0.0]).as_matrix() @ R  # near the probe's
-        obs.append(Observation(t_s=t, q=np.zeros(5), qd=np.zeros(5), tip_p=tip, tip_R=R, wrench_ee=np.zeros(6),
+        obs.append(Observation(t_s=t, q=np.zeros(5), qd=np.zeros(5), tip_p=tip, tip_R=R, wrench_ee=rng.normal(0, [0.3, 0.3, 0.3, 0.01, 0.01, 0.01]),
                                wrench_t_s=t, mtm_p=mtm, mtm_R=R_mtm, mtm_v=np.zeros(3), mtm_t_s=t, pedal=pedal,
                                frame=shown[0], frame_t_s=shown[1], frame_index=shown[2], frame_cr=shown[3]))
     return obs
 
 
+@pytest.mark.parametrize("make", [hybrid_teleop, hybrid_cooperative])
 @pytest.mark.parametrize("lock", [True, False])
-def test_fused_hybrid_teleop_tick_equals_the_sources_python_paths(lock: bool) -> None:
+def test_fused_hybrid_tick_equals_the_sources_python_paths(lock: bool, make) -> None:  # type: ignore[no-untyped-def]
     prof = load_profile("default", {"control.lock_orientation": lock})
     ctx = FrameworkContext(prof, 0.005, 1 / 60, clock_hz=600)
     trace = _trace_observations()
-    fused, plain = hybrid_teleop(), hybrid_teleop()
-    plain._teleop_autofocus = False
+    fused, plain = make(), make()
+    plain._fused_step = None
     fused.reset(ctx, trace[0])
     plain.reset(ctx, trace[0])
     taken = 0
-    original = fused._teleop_autofocus_step
+    original = fused._fused_step
 
     def counting(obs: Observation, lk: bool):  # type: ignore[no-untyped-def]
         nonlocal taken
@@ -127,7 +128,7 @@ def test_fused_hybrid_teleop_tick_equals_the_sources_python_paths(lock: bool) ->
         taken += out is not None
         return out
 
-    fused._teleop_autofocus_step = counting  # type: ignore[method-assign]
+    fused._fused_step = counting
     modes = set()
     for o in trace:
         a, b = fused.step(o), plain.step(o)

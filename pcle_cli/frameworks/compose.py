@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from pcle_cli.control.admittance import admittance_velocity
+from pcle_cli.control.admittance import _admittance, admittance_velocity
 from pcle_cli.control.hybrid import _hybrid_twist, hybrid_twist
 from pcle_cli.control.teleop import TeleopMapping, _teleop_twist_kernel, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
@@ -57,29 +57,50 @@ def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
 
 
 @kernel
+def _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out):  # pragma: no cover - compiled
+    """The axial half of a fused tick (``sc`` as in :func:`_teleop_autofocus_tick`, ``sc[8:14]`` the
+    lateral twist): the shaft normal, the gate's record, then the hybrid law or the pass-through."""
+    n = sc[5:8]
+    axial = _record_pose(np.int64(sc[4]), tip_p, n, tip_R, True, ring, rt, rp)
+    if ring[2] != 0:
+        return 2
+    if sc[14] != 0.0:
+        _hybrid_twist(n, sc[8:14], sc[2], sc[3] != 0.0, out)
+    else:
+        for i in range(6):
+            out[i] = sc[8 + i]
+    sc[4] = axial
+    return 0
+
+
+@kernel
 def _teleop_autofocus_tick(p_mtm, R_mtm, tip_p, tip_R, kp, sc, ring, rt, rp, out):  # pragma: no cover - compiled
-    """A hybrid-teleop tick between decisions: the teleop twist, then :func:`_autofocus_tick`.
+    """A hybrid-teleop tick between decisions: the teleop twist, then :func:`_autofocus_tail`.
 
     ``sc`` = ``[dt_s, max_linear_m_s, axial speed, lock, tick, n (3), xd_lateral (6), hybrid]``
     (``hybrid`` 0: the operator has the axial direction, ``out`` is the lateral twist); the
     axial position ``n . p`` is written back into ``sc[4]``. Returns 0, or 1 (the rotation needs
     the Python path) or 2 (the gate's record failed), with nothing recorded, ``out`` unwritten.
     """
-    lock = sc[3] != 0.0
-    xd = sc[8:14]
-    if _teleop_twist_kernel(p_mtm, R_mtm, tip_p, tip_R, kp, sc[0], sc[1], lock, xd):
+    if _teleop_twist_kernel(p_mtm, R_mtm, tip_p, tip_R, kp, sc[0], sc[1], sc[3] != 0.0, sc[8:14]):
         return 1
-    n = sc[5:8]
-    axial = _record_pose(np.int64(sc[4]), tip_p, n, tip_R, True, ring, rt, rp)
-    if ring[2] != 0:
-        return 2
-    if sc[14] != 0.0:
-        _hybrid_twist(n, xd, sc[2], lock, out)
-    else:
-        for i in range(6):
-            out[i] = xd[i]
-    sc[4] = axial
-    return 0
+    return _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out)
+
+
+@kernel
+def _admittance_autofocus_tick(F, tip_p, tip_R, sc, ring, rt, rp, out):  # pragma: no cover - compiled
+    """A hybrid-cooperative tick between decisions: the admittance twist, then :func:`_autofocus_tail`.
+
+    ``sc`` as in :func:`_teleop_autofocus_tick` with ``[alpha_m_s_per_n, alpha_rot_rad_s_per_nm]``
+    in its first two places; returns 0, or 2 (the gate's record failed, nothing recorded).
+    """
+    xd = sc[8:14]
+    _admittance(sc[0], sc[1], F, tip_R, tip_p, xd)
+    if sc[3] != 0.0:
+        xd[3] = 0.0
+        xd[4] = 0.0
+        xd[5] = 0.0
+    return _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out)
 
 
 # ----------------------------------------------------------------------------- lateral
@@ -339,7 +360,9 @@ class ComposedFramework:
         generic_velocity = lambda obs, lock: _lock(lateral.velocity(obs), lock)  # noqa: E731
         self._lateral_velocity = getattr(lateral, "velocity_locked", generic_velocity)
         self._combine = getattr(axial, "combine_locked", self._combine_generic)
-        self._teleop_autofocus = type(lateral) is TeleopLateral and type(axial) is AutoFocusAxial
+        fused = type(axial) is AutoFocusAxial and type(lateral) in (TeleopLateral, AdmittanceLateral)
+        self._fused_step = (self._teleop_autofocus_step if type(lateral) is TeleopLateral
+                            else self._admittance_autofocus_step) if fused else None
         self._scratch = np.zeros(15)  # _teleop_autofocus_tick's scalars and work space
 
     def _combine_generic(self, obs: Observation, xd_lat: np.ndarray,
@@ -362,8 +385,8 @@ class ComposedFramework:
         if not isinstance(obs, Observation):
             raise TypeError(f"{self.name}: step() takes an Observation (measurements only), got {type(obs).__name__}")
         lock = self.lock_orientation
-        if self._teleop_autofocus:
-            done = self._teleop_autofocus_step(obs, lock)
+        if self._fused_step is not None:
+            done = self._fused_step(obs, lock)
             if done is not None:
                 return done
         xd, mode, info = self._combine(obs, self._lateral_velocity(obs, lock), lock)
@@ -404,11 +427,48 @@ class ComposedFramework:
         if _teleop_autofocus_tick(mtm_p, mtm_R, tip_p, tip_R, mapping.kernel_params(), sc, gate._ring, gate._rt,
                                   gate._rp, out):
             return None
-        gate._settle(tick, sc.item(4))
+        return self._fused_done(tick, hybrid, out)
+
+    def _fused_done(self, tick: int, hybrid: bool, out: np.ndarray) -> Command:
+        """After a fused kernel: the gate's settle test and its tick, the command."""
+        ax = self.axial_source
+        gate = ax.gate
+        gate._settle(tick, self._scratch.item(4))
         if not hybrid:
             return Command(xd_des=out, axial_mode="operator", info=ax.info)
         ax.axial_speed_m_s = gate.velocity()
         return Command(xd_des=out, axial_mode=ax.mode, info=ax.info)
+
+    def _admittance_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
+        """Hybrid-cooperative between decisions: one kernel.
+
+        The value of ``AutoFocusAxial.combine_locked(obs, AdmittanceLateral.velocity_locked(obs))``
+        (within rounding) when no new frame is to be judged, the normal is the shaft's and the
+        arrays are float64; ``None`` (nothing done) otherwise.
+        """
+        lat, ax = self.lateral_source, self.axial_source
+        gate = ax.gate
+        if (gate is None or not ax._shaft_normal
+                or (obs.frame_index != ax.last_frame_index and obs.frame is not None)):
+            return None
+        F, tip_p, tip_R = obs.wrench_ee, obs.tip_p, obs.tip_R
+        if not (type(F) is np.ndarray and type(tip_p) is np.ndarray and type(tip_R) is np.ndarray
+                and F.dtype is _F64 and tip_p.dtype is _F64 and tip_R.dtype is _F64 and F.shape == (6,)
+                and tip_p.shape == (3,) and tip_R.shape == (3, 3)):
+            return None
+        tick = int(round(float(obs.t_s) * gate.clock_hz))
+        sc = self._scratch
+        sc[0] = lat.alpha_m_s_per_n
+        sc[1] = lat.alpha_rad_s_per_nm
+        sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
+        sc[3] = 1.0 if lock else 0.0
+        sc[4] = tick
+        hybrid = ax.mode != "operator"
+        sc[14] = 1.0 if hybrid else 0.0
+        out = np.empty(6)
+        if _admittance_autofocus_tick(F, tip_p, tip_R, sc, gate._ring, gate._rt, gate._rp, out):
+            return None
+        return self._fused_done(tick, hybrid, out)
 
 
 def manual() -> ComposedFramework:

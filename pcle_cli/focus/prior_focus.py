@@ -115,9 +115,10 @@ class PriorFocus:
         self.axial_coord_m = 0.0
 
     @staticmethod
-    def _unit(normal: np.ndarray | None) -> np.ndarray:
+    def _unit_floats(normal: np.ndarray | None) -> tuple[float, float, float]:
+        """:meth:`_unit` as three Python floats."""
         if normal is None:
-            return _UP
+            return 0.0, 0.0, 1.0
         if type(normal) is np.ndarray and normal.dtype is _F64 and normal.shape == (3,):
             x, y, z = normal.tolist()
         else:
@@ -125,7 +126,13 @@ class PriorFocus:
         norm = math.sqrt(x * x + y * y + z * z)  # np.linalg.norm of a 3-vector (within rounding)
         if not math.isfinite(norm) or norm < 1e-12:
             raise ConfigError(f"axial controller: normal must be a non-zero finite 3-vector, got {[x, y, z]}")
-        return np.array([x / norm, y / norm, z / norm])
+        return x / norm, y / norm, z / norm
+
+    @staticmethod
+    def _unit(normal: np.ndarray | None) -> np.ndarray:
+        if normal is None:
+            return _UP
+        return np.array(PriorFocus._unit_floats(normal))
 
     def in_region(self, tip_p_m: np.ndarray) -> bool:
         """Whether the tip's lateral position is inside the registration region (with margin)."""
@@ -186,10 +193,9 @@ class PriorFocus:
         if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(q)):
             raise ConfigError(f"axial controller: q and tip position must be finite, got q={q}, p={p.tolist()}")
         inside = self.kind != "optimizer" and self.in_region(p)
-        n = self.normal_at(p, normal) if inside else self._unit(normal)
         first = self.p_prev_m is None
         # On floats: n . dx and |dx - n (n . dx)| (np.dot and np.linalg.norm within rounding).
-        nx, ny, nz = n.tolist()
+        nx, ny, nz = self.normal_at(p, normal).tolist() if inside else self._unit_floats(normal)
         if first:
             dx = dy = dz = 0.0
         else:

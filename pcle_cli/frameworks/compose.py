@@ -413,7 +413,8 @@ class ComposedFramework:
             return None
         mapping = lat.mapping
         assert mapping is not None, "reset() first"
-        mapping.clutch(False, mtm_p, tip_p)
+        if mapping._clutched or mapping._p_mtm0 is None:
+            mapping.clutch(False, mtm_p, tip_p)  # a release (or the first anchor); else clutch() changes nothing
         tick = int(round(float(obs.t_s) * gate.clock_hz))
         sc = self._scratch
         sc[0] = lat.dt_s

@@ -323,6 +323,12 @@ class AutoFocusAxial:
             n = self.normal(obs)
             if gate is not None:
                 gate.track(obs.t_s, tip_p, n)
+        return self._after_track(obs, n, xd_lateral, lock_orientation, new_frame)
+
+    def _after_track(self, obs: Observation, n: np.ndarray, xd_lateral: np.ndarray, lock_orientation: bool,
+                     new_frame: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """:meth:`combine_locked` after the gate has recorded the tick: the decision on a new frame, the hybrid law."""
+        gate = self.gate
         if new_frame:
             self.last_frame_index = obs.frame_index
             if gate is None:
@@ -393,17 +399,15 @@ class ComposedFramework:
         return Command(xd_des=xd, axial_mode=mode, info=info)
 
     def _teleop_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
-        """Hybrid-teleop between decisions: one kernel.
+        """A hybrid-teleop tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, TeleopLateral.velocity_locked(obs))``
-        (within rounding) when the pedal is up, no new frame is to be judged, the normal is the
-        shaft's and the arrays are float64; ``None`` (nothing done but the clutch, which is
-        idempotent) otherwise.
+        (within rounding) when the pedal is up, the normal is the shaft's and the arrays are
+        float64; ``None`` (nothing done but the clutch, which is idempotent) otherwise.
         """
         lat, ax = self.lateral_source, self.axial_source
         gate, mtm_p, mtm_R = ax.gate, obs.mtm_p, obs.mtm_R
-        if (gate is None or not ax._shaft_normal or obs.pedal or mtm_p is None
-                or mtm_R is None or (obs.frame_index != ax.last_frame_index and obs.frame is not None)):
+        if gate is None or not ax._shaft_normal or obs.pedal or mtm_p is None or mtm_R is None:
             return None
         tip_p, tip_R = obs.tip_p, obs.tip_R
         if not (type(mtm_p) is np.ndarray and type(mtm_R) is np.ndarray and type(tip_p) is np.ndarray
@@ -422,35 +426,42 @@ class ComposedFramework:
         sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
         sc[3] = 1.0 if lock else 0.0
         sc[4] = tick
-        hybrid = ax.mode != "operator"
+        new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
+        hybrid = ax.mode != "operator" and not new_frame
         sc[14] = 1.0 if hybrid else 0.0
         out = np.empty(6)
         if _teleop_autofocus_tick(mtm_p, mtm_R, tip_p, tip_R, mapping.kernel_params(), sc, gate._ring, gate._rt,
                                   gate._rp, out):
             return None
-        return self._fused_done(tick, hybrid, out)
+        return self._fused_done(obs, tick, hybrid, new_frame, out, lock)
 
-    def _fused_done(self, tick: int, hybrid: bool, out: np.ndarray) -> Command:
-        """After a fused kernel: the gate's settle test and its tick, the command."""
+    def _fused_done(self, obs: Observation, tick: int, hybrid: bool, new_frame: bool, out: np.ndarray,
+                    lock: bool) -> Command:
+        """After a fused kernel: the gate's settle test and its tick, the decision on a new frame, the command.
+
+        ``out`` is the hybrid twist (``hybrid``) or else the lateral twist.
+        """
         ax = self.axial_source
         gate = ax.gate
         gate._settle(tick, self._scratch.item(4))
+        if new_frame:
+            xd, mode, info = ax._after_track(obs, self._scratch[5:8].copy(), out, lock, True)
+            return Command(xd_des=xd, axial_mode=mode, info=info)
         if not hybrid:
             return Command(xd_des=out, axial_mode="operator", info=ax.info)
         ax.axial_speed_m_s = gate.velocity()
         return Command(xd_des=out, axial_mode=ax.mode, info=ax.info)
 
     def _admittance_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
-        """Hybrid-cooperative between decisions: one kernel.
+        """A hybrid-cooperative tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, AdmittanceLateral.velocity_locked(obs))``
-        (within rounding) when no new frame is to be judged, the normal is the shaft's and the
-        arrays are float64; ``None`` (nothing done) otherwise.
+        (within rounding) when the normal is the shaft's and the arrays are float64; ``None``
+        (nothing done) otherwise.
         """
         lat, ax = self.lateral_source, self.axial_source
         gate = ax.gate
-        if (gate is None or not ax._shaft_normal
-                or (obs.frame_index != ax.last_frame_index and obs.frame is not None)):
+        if gate is None or not ax._shaft_normal:
             return None
         F, tip_p, tip_R = obs.wrench_ee, obs.tip_p, obs.tip_R
         if not (type(F) is np.ndarray and type(tip_p) is np.ndarray and type(tip_R) is np.ndarray
@@ -464,12 +475,13 @@ class ComposedFramework:
         sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
         sc[3] = 1.0 if lock else 0.0
         sc[4] = tick
-        hybrid = ax.mode != "operator"
+        new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
+        hybrid = ax.mode != "operator" and not new_frame
         sc[14] = 1.0 if hybrid else 0.0
         out = np.empty(6)
         if _admittance_autofocus_tick(F, tip_p, tip_R, sc, gate._ring, gate._rt, gate._rp, out):
             return None
-        return self._fused_done(tick, hybrid, out)
+        return self._fused_done(obs, tick, hybrid, new_frame, out, lock)
 
 
 def manual() -> ComposedFramework:

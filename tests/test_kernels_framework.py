@@ -148,3 +148,17 @@ def test_float_clip_and_sign_equal_numpy() -> None:
         assert (got == want and np.signbit(got) == np.signbit(want)) or (np.isnan(got) and np.isnan(want))
         got, want = clip_float(v, -2e-5, 2e-5), float(np.clip(v, -2e-5, 2e-5))
         assert (got == want and np.signbit(got) == np.signbit(want)) or (np.isnan(got) and np.isnan(want))
+
+
+def test_compose_kernels_copies_are_their_originals_line_for_line() -> None:
+    """The fused ticks' building blocks (copies: a kernel calls only its own module's kernels) equal the originals."""
+    import inspect
+
+    from pcle_cli.control import admittance, hybrid, teleop
+    from pcle_cli.focus import step_judge
+    from pcle_cli.frameworks import compose_kernels
+
+    for module, name in ((teleop, "_teleop_twist_kernel"), (admittance, "_admittance"), (hybrid, "_hybrid_twist"),
+                         (step_judge, "_record_pose")):
+        copy = inspect.getsource(getattr(compose_kernels, name).py_func)
+        assert copy == inspect.getsource(getattr(module, name).py_func), f"{module.__name__}.{name} changed: copy it"

@@ -25,82 +25,18 @@ from typing import Any
 
 import numpy as np
 
-from pcle_cli.control.admittance import _admittance, admittance_velocity
-from pcle_cli.control.hybrid import _hybrid_twist, hybrid_twist
-from pcle_cli.control.teleop import TeleopMapping, _teleop_twist_kernel, desired_velocity
+from pcle_cli.control.admittance import admittance_velocity
+from pcle_cli.control.hybrid import hybrid_twist
+from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
 from pcle_cli.focus.step_judge import _STATUS as _GATE_STATUS
-from pcle_cli.focus.step_judge import StepGate, _record_pose
+from pcle_cli.focus.step_judge import StepGate
 from pcle_cli.frameworks.base import AxialKind, Command, FrameworkContext, LateralKind, Observation
-from pcle_cli.jit import kernel
+from pcle_cli.frameworks.compose_kernels import (_admittance_autofocus_tick, _autofocus_tick,
+                                                  _teleop_autofocus_tick)
 
 
 _F64 = np.dtype(np.float64)
-
-
-@kernel
-def _autofocus_tick(tick, tip_p, tip_R, xd_c, speed_m_s, lock, ring, rt, rp, n, out):  # pragma: no cover - compiled
-    """:class:`AutoFocusAxial` between decisions: the shaft normal into ``n``, the gate's record,
-    the hybrid twist into ``out``; returns ``n . p`` (NaN with nothing done when the gate's
-    record failed: a full ring or a degenerate shaft)."""
-    axial = _record_pose(tick, tip_p, n, tip_R, True, ring, rt, rp)
-    if ring[2] == 0:
-        _hybrid_twist(n, xd_c, speed_m_s, lock, out)
-    return axial
-
-
-def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
-    if lock_orientation:
-        xd = xd.copy()
-        xd[3:] = 0.0
-    return xd
-
-
-@kernel
-def _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out):  # pragma: no cover - compiled
-    """The axial half of a fused tick (``sc`` as in :func:`_teleop_autofocus_tick`, ``sc[8:14]`` the
-    lateral twist): the shaft normal, the gate's record, then the hybrid law or the pass-through."""
-    n = sc[5:8]
-    axial = _record_pose(np.int64(sc[4]), tip_p, n, tip_R, True, ring, rt, rp)
-    if ring[2] != 0:
-        return 2
-    if sc[14] != 0.0:
-        _hybrid_twist(n, sc[8:14], sc[2], sc[3] != 0.0, out)
-    else:
-        for i in range(6):
-            out[i] = sc[8 + i]
-    sc[4] = axial
-    return 0
-
-
-@kernel
-def _teleop_autofocus_tick(p_mtm, R_mtm, tip_p, tip_R, kp, sc, ring, rt, rp, out):  # pragma: no cover - compiled
-    """A hybrid-teleop tick between decisions: the teleop twist, then :func:`_autofocus_tail`.
-
-    ``sc`` = ``[dt_s, max_linear_m_s, axial speed, lock, tick, n (3), xd_lateral (6), hybrid]``
-    (``hybrid`` 0: the operator has the axial direction, ``out`` is the lateral twist); the
-    axial position ``n . p`` is written back into ``sc[4]``. Returns 0, or 1 (the rotation needs
-    the Python path) or 2 (the gate's record failed), with nothing recorded, ``out`` unwritten.
-    """
-    if _teleop_twist_kernel(p_mtm, R_mtm, tip_p, tip_R, kp, sc[0], sc[1], sc[3] != 0.0, sc[8:14]):
-        return 1
-    return _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out)
-
-
-@kernel
-def _admittance_autofocus_tick(F, tip_p, tip_R, sc, ring, rt, rp, out):  # pragma: no cover - compiled
-    """A hybrid-cooperative tick between decisions: the admittance twist, then :func:`_autofocus_tail`.
-
-    ``sc`` as in :func:`_teleop_autofocus_tick` with ``[alpha_m_s_per_n, alpha_rot_rad_s_per_nm]``
-    in its first two places; returns 0, or 2 (the gate's record failed, nothing recorded).
-    """
-    xd = sc[8:14]
-    _admittance(sc[0], sc[1], F, tip_R, tip_p, xd)
-    if sc[3] != 0.0:
-        xd[3] = 0.0
-        xd[4] = 0.0
-        xd[5] = 0.0
-    return _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out)
 
 
 # ----------------------------------------------------------------------------- lateral

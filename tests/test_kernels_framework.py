@@ -160,5 +160,6 @@ def test_compose_kernels_copies_are_their_originals_line_for_line() -> None:
 
     for module, name in ((teleop, "_teleop_twist_kernel"), (admittance, "_admittance"), (hybrid, "_hybrid_twist"),
                          (step_judge, "_record_pose")):
-        copy = inspect.getsource(getattr(compose_kernels, name).py_func)
-        assert copy == inspect.getsource(getattr(module, name).py_func), f"{module.__name__}.{name} changed: copy it"
+        copy, original = getattr(compose_kernels, name), getattr(module, name)
+        copy, original = getattr(copy, "py_func", copy), getattr(original, "py_func", original)  # NUMBA_DISABLE_JIT
+        assert inspect.getsource(copy) == inspect.getsource(original), f"{module.__name__}.{name} changed: copy it"

@@ -29,15 +29,14 @@ from pcle_cli.control.admittance import admittance_velocity
 from pcle_cli.control.hybrid import hybrid_twist
 from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
+from pcle_cli.focus.step_judge import _STATUS as _GATE_STATUS
 from pcle_cli.focus.step_judge import StepGate
 from pcle_cli.frameworks.base import AxialKind, Command, FrameworkContext, LateralKind, Observation
+from pcle_cli.frameworks.compose_kernels import (_admittance_autofocus_tick, _autofocus_tick,
+                                                  _teleop_autofocus_tick)
 
 
-def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
-    if lock_orientation:
-        xd = xd.copy()
-        xd[3:] = 0.0
-    return xd
+_F64 = np.dtype(np.float64)
 
 
 # ----------------------------------------------------------------------------- lateral
@@ -53,6 +52,10 @@ class HandLateral:
 
     def velocity(self, obs: Observation) -> np.ndarray:
         """No robot command in manual mode."""
+        return np.zeros(6)
+
+    def velocity_locked(self, obs: Observation, lock_orientation: bool) -> np.ndarray:
+        """:meth:`velocity` (a fresh array), its rotational part zeroed when ``lock_orientation``."""
         return np.zeros(6)
 
 
@@ -75,6 +78,14 @@ class AdmittanceLateral:
         """Desired tip twist in the base frame from the measured handle wrench."""
         return admittance_velocity(self.alpha_m_s_per_n, obs.wrench_ee, obs.tip_R, obs.tip_p,
                                    alpha_rot_rad_s_per_nm=self.alpha_rad_s_per_nm)
+
+    def velocity_locked(self, obs: Observation, lock_orientation: bool) -> np.ndarray:
+        """:meth:`velocity` (a fresh array), its rotational part zeroed when ``lock_orientation``."""
+        xd = admittance_velocity(self.alpha_m_s_per_n, obs.wrench_ee, obs.tip_R, obs.tip_p,
+                                 alpha_rot_rad_s_per_nm=self.alpha_rad_s_per_nm)
+        if lock_orientation:
+            xd[3:] = 0.0
+        return xd
 
 
 class TeleopLateral:
@@ -106,6 +117,22 @@ class TeleopLateral:
         eps, theta = self.mapping.tracking_error(obs.mtm_p, obs.mtm_R, obs.tip_p, obs.tip_R)
         return desired_velocity(eps, theta, self.dt_s, max_linear_m_s=self.max_speed_m_s)
 
+    def velocity_locked(self, obs: Observation, lock_orientation: bool) -> np.ndarray:
+        """:meth:`velocity` (a fresh array), its rotational part zeroed when ``lock_orientation``.
+
+        The tracking error and the twist in one kernel (:meth:`TeleopMapping.twist`).
+        """
+        mapping = self.mapping
+        assert mapping is not None, "reset() first"
+        mtm_p, mtm_R = obs.mtm_p, obs.mtm_R
+        if mtm_p is None or mtm_R is None:
+            return np.zeros(6)
+        pedal = obs.pedal
+        mapping.clutch(pedal, mtm_p, obs.tip_p)
+        if pedal:
+            return np.zeros(6)
+        return mapping.twist(mtm_p, mtm_R, obs.tip_p, obs.tip_R, self.dt_s, self.max_speed_m_s, lock_orientation)
+
 
 # ----------------------------------------------------------------------------- axial
 
@@ -120,6 +147,11 @@ class OperatorAxial:
 
     def combine(self, obs: Observation, xd_lateral: np.ndarray) -> tuple[np.ndarray, str, dict[str, Any]]:
         """Full manual control of every direction."""
+        return xd_lateral, "operator", {}
+
+    def combine_locked(self, obs: Observation, xd_lateral: np.ndarray,
+                       lock_orientation: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """:meth:`combine` of a lateral twist already locked as asked (it is passed through)."""
         return xd_lateral, "operator", {}
 
 
@@ -147,6 +179,7 @@ class AutoFocusAxial:
     axial_speed_m_s: float = 0.0
     mode: str = "operator"
     info: dict[str, Any] = field(default_factory=dict)
+    _shaft_normal: bool = False
 
     def reset(self, context: FrameworkContext, obs: Observation) -> None:
         """Build the axial controller for the chosen variant (optimizer, prior, combined)."""
@@ -163,6 +196,7 @@ class AutoFocusAxial:
         self.last_frame_index = -1
         self.axial_speed_m_s = 0.0
         self.mode = "operator"
+        self._shaft_normal = getattr(self.controller, "model", None) is None
 
     def normal(self, obs: Observation) -> np.ndarray:
         """Tissue normal estimate from what the controller can know (DESIGN §3)."""
@@ -185,11 +219,53 @@ class AutoFocusAxial:
 
     def combine(self, obs: Observation, xd_lateral: np.ndarray) -> tuple[np.ndarray, str, dict[str, Any]]:
         """Hybrid law ``K_c xd_c + K_a xd_a``; below T1 the operator has every direction."""
-        n = self.normal(obs)
+        return self.combine_locked(obs, xd_lateral, False)
+
+    def combine_locked(self, obs: Observation, xd_lateral: np.ndarray,
+                       lock_orientation: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """:meth:`combine`, the hybrid twist's rotational part zeroed when ``lock_orientation``.
+
+        ``xd_lateral`` is the lateral twist, already locked as asked (it is passed through
+        when the operator has the axial direction).
+        """
         gate = self.gate
-        if gate is not None:
-            gate.track(obs.t_s, obs.tip_p, n)
-        if obs.frame_index != self.last_frame_index and obs.frame is not None:
+        tip_p, tip_R = obs.tip_p, obs.tip_R
+        new_frame = obs.frame_index != self.last_frame_index and obs.frame is not None
+        fast = (gate is not None and self._shaft_normal and type(tip_R) is np.ndarray and type(tip_p) is np.ndarray
+                and tip_R.dtype is _F64 and tip_p.dtype is _F64 and tip_R.shape == (3, 3) and tip_p.shape == (3,))
+        if fast and not new_frame and self.mode != "operator" and type(xd_lateral) is np.ndarray \
+                and xd_lateral.dtype is _F64 and xd_lateral.shape == (6,):
+            # a tick between decisions while the robot has the axial direction: the normal, the
+            # gate's record and the hybrid twist in one kernel (the gate's speed read before its tick)
+            assert gate is not None
+            tick = int(round(float(obs.t_s) * gate.clock_hz))
+            speed = gate.speed_m_s if gate.ticks_left > 0 else 0.0
+            n = np.empty(3)
+            out = np.empty(6)
+            axial = _autofocus_tick(tick, tip_p, tip_R, xd_lateral, speed, lock_orientation, gate._ring, gate._rt,
+                                    gate._rp, n, out)
+            if axial == axial or gate._ring[_GATE_STATUS] == 0:  # recorded (else: the slow path below)
+                gate._settle(tick, axial)
+                self.axial_speed_m_s = gate.velocity()
+                return out, self.mode, self.info
+        if fast:
+            # no prior model: the normal (minus the shaft) and the gate's record in one kernel
+            assert gate is not None
+            n = np.empty(3)
+            if not gate.track_shaft(obs.t_s, tip_p, tip_R, n):
+                n = self.normal(obs)
+                gate.track(obs.t_s, tip_p, n)
+        else:
+            n = self.normal(obs)
+            if gate is not None:
+                gate.track(obs.t_s, tip_p, n)
+        return self._after_track(obs, n, xd_lateral, lock_orientation, new_frame)
+
+    def _after_track(self, obs: Observation, n: np.ndarray, xd_lateral: np.ndarray, lock_orientation: bool,
+                     new_frame: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """:meth:`combine_locked` after the gate has recorded the tick: the decision on a new frame, the hybrid law."""
+        gate = self.gate
+        if new_frame:
             self.last_frame_index = obs.frame_index
             if gate is None:
                 decision = self._decide(obs, obs.tip_p, n, xd_lateral)
@@ -207,7 +283,7 @@ class AutoFocusAxial:
         xd_c = xd_lateral
         if not (type(xd_c) is np.ndarray and xd_c.dtype == np.float64 and xd_c.shape == (6,)):
             xd_c = np.asarray(xd_c, dtype=float).reshape(6)
-        return hybrid_twist(n, xd_c, self.axial_speed_m_s), self.mode, self.info
+        return hybrid_twist(n, xd_c, self.axial_speed_m_s, lock_orientation), self.mode, self.info
 
 
 # ----------------------------------------------------------------------------- framework
@@ -223,6 +299,22 @@ class ComposedFramework:
         self.lateral: LateralKind = lateral.kind
         self.axial: AxialKind = axial.kind
         self.lock_orientation = True
+        generic_velocity = lambda obs, lock: _lock(lateral.velocity(obs), lock)  # noqa: E731
+        self._lateral_velocity = getattr(lateral, "velocity_locked", generic_velocity)
+        self._combine = getattr(axial, "combine_locked", self._combine_generic)
+        fused = type(axial) is AutoFocusAxial and type(lateral) in (TeleopLateral, AdmittanceLateral)
+        self._fused_step = (self._teleop_autofocus_step if type(lateral) is TeleopLateral
+                            else self._admittance_autofocus_step) if fused else None
+        self._scratch = np.zeros(15)  # _teleop_autofocus_tick's scalars and work space
+
+    def _combine_generic(self, obs: Observation, xd_lat: np.ndarray,
+                         lock: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
+        """An axial source without ``combine_locked``: its twist as an array, locked."""
+        xd, mode, info = self.axial_source.combine(obs, xd_lat)
+        xd = np.asarray(xd, dtype=float)
+        if not (xd is xd_lat and lock):  # a passed-through twist is our locked copy already
+            xd = _lock(xd, lock)
+        return xd, mode, info
 
     def reset(self, context: FrameworkContext, obs: Observation) -> None:
         """Reset both sources for a new trial."""
@@ -234,12 +326,98 @@ class ComposedFramework:
         """One control tick: lateral twist, then the axial decision and the hybrid law."""
         if not isinstance(obs, Observation):
             raise TypeError(f"{self.name}: step() takes an Observation (measurements only), got {type(obs).__name__}")
-        xd_lat = _lock(self.lateral_source.velocity(obs), self.lock_orientation)
-        xd, mode, info = self.axial_source.combine(obs, xd_lat)
-        xd = np.asarray(xd, dtype=float)
-        if not (xd is xd_lat and self.lock_orientation):  # a passed-through twist is our locked copy already
-            xd = _lock(xd, self.lock_orientation)
+        lock = self.lock_orientation
+        if self._fused_step is not None:
+            done = self._fused_step(obs, lock)
+            if done is not None:
+                return done
+        xd, mode, info = self._combine(obs, self._lateral_velocity(obs, lock), lock)
         return Command(xd_des=xd, axial_mode=mode, info=info)
+
+    def _teleop_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
+        """A hybrid-teleop tick: one kernel between decisions (the decision on a new frame in Python).
+
+        The value of ``AutoFocusAxial.combine_locked(obs, TeleopLateral.velocity_locked(obs))``
+        (within rounding) when the pedal is up, the normal is the shaft's and the arrays are
+        float64; ``None`` (nothing done but the clutch, which is idempotent) otherwise.
+        """
+        lat, ax = self.lateral_source, self.axial_source
+        gate, mtm_p, mtm_R = ax.gate, obs.mtm_p, obs.mtm_R
+        if gate is None or not ax._shaft_normal or obs.pedal or mtm_p is None or mtm_R is None:
+            return None
+        tip_p, tip_R = obs.tip_p, obs.tip_R
+        if not (type(mtm_p) is np.ndarray and type(mtm_R) is np.ndarray and type(tip_p) is np.ndarray
+                and type(tip_R) is np.ndarray and mtm_p.dtype is _F64 and mtm_R.dtype is _F64
+                and tip_p.dtype is _F64 and tip_R.dtype is _F64 and mtm_p.shape == (3,) and tip_p.shape == (3,)
+                and mtm_R.shape == (3, 3) and tip_R.shape == (3, 3)):
+            return None
+        mapping = lat.mapping
+        assert mapping is not None, "reset() first"
+        if mapping._clutched or mapping._p_mtm0 is None:
+            mapping.clutch(False, mtm_p, tip_p)  # a release (or the first anchor); else clutch() changes nothing
+        tick = int(round(float(obs.t_s) * gate.clock_hz))
+        sc = self._scratch
+        sc[0] = lat.dt_s
+        sc[1] = lat.max_speed_m_s
+        sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
+        sc[3] = 1.0 if lock else 0.0
+        sc[4] = tick
+        new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
+        hybrid = ax.mode != "operator" and not new_frame
+        sc[14] = 1.0 if hybrid else 0.0
+        out = np.empty(6)
+        if _teleop_autofocus_tick(mtm_p, mtm_R, tip_p, tip_R, mapping.kernel_params(), sc, gate._ring, gate._rt,
+                                  gate._rp, out):
+            return None
+        return self._fused_done(obs, tick, hybrid, new_frame, out, lock)
+
+    def _fused_done(self, obs: Observation, tick: int, hybrid: bool, new_frame: bool, out: np.ndarray,
+                    lock: bool) -> Command:
+        """After a fused kernel: the gate's settle test and its tick, the decision on a new frame, the command.
+
+        ``out`` is the hybrid twist (``hybrid``) or else the lateral twist.
+        """
+        ax = self.axial_source
+        gate = ax.gate
+        gate._settle(tick, self._scratch.item(4))
+        if new_frame:
+            xd, mode, info = ax._after_track(obs, self._scratch[5:8].copy(), out, lock, True)
+            return Command(xd_des=xd, axial_mode=mode, info=info)
+        if not hybrid:
+            return Command(xd_des=out, axial_mode="operator", info=ax.info)
+        ax.axial_speed_m_s = gate.velocity()
+        return Command(xd_des=out, axial_mode=ax.mode, info=ax.info)
+
+    def _admittance_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
+        """A hybrid-cooperative tick: one kernel between decisions (the decision on a new frame in Python).
+
+        The value of ``AutoFocusAxial.combine_locked(obs, AdmittanceLateral.velocity_locked(obs))``
+        (within rounding) when the normal is the shaft's and the arrays are float64; ``None``
+        (nothing done) otherwise.
+        """
+        lat, ax = self.lateral_source, self.axial_source
+        gate = ax.gate
+        if gate is None or not ax._shaft_normal:
+            return None
+        F, tip_p, tip_R = obs.wrench_ee, obs.tip_p, obs.tip_R
+        if not (type(F) is np.ndarray and type(tip_p) is np.ndarray and type(tip_R) is np.ndarray
+                and F.dtype is _F64 and tip_p.dtype is _F64 and tip_R.dtype is _F64 and F.shape == (6,)
+                and tip_p.shape == (3,) and tip_R.shape == (3, 3)):
+            return None
+        tick = int(round(float(obs.t_s) * gate.clock_hz))
+        sc = self._scratch
+        sc[0] = lat.alpha_m_s_per_n
+        sc[1] = lat.alpha_rad_s_per_nm
+        sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
+        sc[3] = 1.0 if lock else 0.0
+        sc[4] = tick
+        new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
+        hybrid = ax.mode != "operator" and not new_frame
+        sc[14] = 1.0 if hybrid else 0.0
+        out = np.empty(6)
+        if _admittance_autofocus_tick(F, tip_p, tip_R, sc, gate._ring, gate._rt, gate._rp, out):
+            return None
+        return self._fused_done(obs, tick, hybrid, new_frame, out, lock)
 
 
 def manual() -> ComposedFramework:

@@ -50,6 +50,28 @@ def test_vision_kernels_give_the_numpy_percept_to_rounding(dtype) -> None:
     assert blur.energies(small)[0] == pytest.approx(float(np.sum(ref[blur._fine])), rel=1e-12)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("shape", [(512, 512), (513, 300), (301, 511), (260, 100)])
+def test_binning_in_the_contrast_kernel_gives_the_same_bits(dtype, shape) -> None:
+    """A frame binned once goes through _binned_windowed_contrast: the same contrast and energies,
+    bit for bit, as the numpy binning followed by _windowed_contrast."""
+    rng = np.random.default_rng(3)
+    frame = (0.2 + 0.1 * gaussian_filter(rng.random(shape), 1.5, mode="wrap")).astype(dtype)
+    fused, plain = NormalisedBlur(FIELD_DEG, 2.5, 0.01), NormalisedBlur(FIELD_DEG, 2.5, 0.01)
+    got = fused.energies(frame)
+    assert fused._one_bin
+    plain.energies(frame)
+    plain._one_bin = False  # the general path: numpy binning, then the crop's kernel
+    want = plain.energies(frame)
+    assert got == want
+    assert fused._contrast.tobytes() == plain._contrast.tobytes()
+    # A frame that needs no binning or two levels takes the general path.
+    for other in ((200, 256), (1030, 600)):
+        m = NormalisedBlur(FIELD_DEG, 2.5, 0.01)
+        m.energies(rng.random(other).astype(dtype))
+        assert not m._one_bin
+
+
 def test_tremor_clock_block_follows_the_direct_evaluation() -> None:
     tr = Tremor(OperatorConfig(), np.random.default_rng(4))
     args = (tr._w, tr._ph, tr._wm, tr._phm, tr._a, tr._dm, tr._f, tr._wd, tr._phd, tr._ad, tr._adw)

@@ -112,6 +112,10 @@ class _WeightedSpectrum:
         self._spec = np.zeros((0, 0), dtype=np.complex128)
         self._weight_norm = np.zeros((0, 0))
         self._band = np.zeros((0, 0), dtype=np.int8)
+        #: A frame of the prepared shape binned exactly once (2x2) before its crop at
+        #: (_top, _left) of the binned image: the look's first kernel bins it on the way.
+        self._one_bin = False
+        self._top, self._left = 0, 0
 
     def _prepare(self, in_shape: tuple[int, ...], shape: tuple[int, int], field_deg: float) -> None:
         h, w = shape
@@ -158,22 +162,32 @@ class _WeightedSpectrum:
         field_deg = self.display_field_deg  # (a cropped odd row or column of a binned frame is ignored)
         if max(img.shape) > MAX_PX:
             img = img.astype(np.float64, copy=False)
+        levels = 0
         while max(img.shape) > MAX_PX:
             h, w = (img.shape[0] // 2) * 2, (img.shape[1] // 2) * 2
             img = img[:h, :w]
             img = 0.25 * (img[0::2, 0::2] + img[1::2, 0::2] + img[0::2, 1::2] + img[1::2, 1::2])
+            levels += 1
         if self._in_shape != np.shape(image):
             h, w = img.shape
             hs, ws = _smooth_side(h), _smooth_side(w)
             self._prepare(np.shape(image), (hs, ws), field_deg * ws / w)
+            self._one_bin = levels == 1
+            self._top, self._left = (h - hs) // 2, (w - ws) // 2
         return img
 
     def _spectrum(self, image: np.ndarray) -> np.ndarray:
         """The half-plane spectrum of the windowed Weber contrast (a buffer, overwritten by the next look)."""
-        img = self._binned(image)
-        h, w = self._shape
-        top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
-        _windowed_contrast(img, top, left, self._window, self._contrast)
+        img = image
+        if (self._one_bin and type(img) is np.ndarray and img.shape == self._in_shape
+                and (img.dtype == np.float32 or img.dtype == np.float64)):
+            # The common case (a 512 x 512 frame): binned, cropped and windowed in one pass.
+            _binned_windowed_contrast(img, self._top, self._left, self._window, self._contrast)
+        else:
+            img = self._binned(image)
+            h, w = self._shape
+            top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
+            _windowed_contrast(img, top, left, self._window, self._contrast)
         if _RFFT_OUT:
             return np.fft.rfft2(self._contrast, out=self._spec)
         return np.fft.rfft2(self._contrast)
@@ -290,6 +304,43 @@ def _windowed_contrast(img: np.ndarray, top: int, left: int, window: np.ndarray,
         o = out[i]
         for j in range(w):
             o[j] = (row[j] - mean) / scale * win[j]
+
+
+@kernel
+def _binned_windowed_contrast(img: np.ndarray, top: int, left: int, window: np.ndarray, out: np.ndarray) -> None:
+    """:func:`_windowed_contrast` of ``img`` binned 2x2 once, without the binned image.
+
+    Pixel (i, j) of the binned image is ``0.25 * (((a + b) + c) + d)`` of the four float64
+    values ``img[2i, 2j]``, ``img[2i+1, 2j]``, ``img[2i, 2j+1]``, ``img[2i+1, 2j+1]``, the sum
+    of the numpy binning in its order; the crop, its mean and the window as in
+    :func:`_windowed_contrast` (the same partial sums): the same bits.
+    """
+    h, w = out.shape
+    for i in range(h):
+        r0 = img[2 * (top + i)]
+        r1 = img[2 * (top + i) + 1]
+        o = out[i]
+        for j in range(w):
+            k = 2 * (left + j)
+            o[j] = 0.25 * (((np.float64(r0[k]) + np.float64(r1[k])) + np.float64(r0[k + 1])) + np.float64(r1[k + 1]))
+    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+    w4 = w - w % 4
+    for i in range(h):
+        row = out[i]
+        for j in range(0, w4, 4):
+            s0 += row[j]
+            s1 += row[j + 1]
+            s2 += row[j + 2]
+            s3 += row[j + 3]
+        for j in range(w4, w):
+            s0 += row[j]
+    mean = ((s0 + s1) + (s2 + s3)) / (h * w)
+    scale = max(mean, LUMINANCE_FLOOR)
+    for i in range(h):
+        win = window[i]
+        o = out[i]
+        for j in range(w):
+            o[j] = (o[j] - mean) / scale * win[j]
 
 
 @kernel

@@ -193,6 +193,33 @@ def test_step_kernel_is_see_then_act() -> None:
     assert fused.phase == parts.phase and fused.tracker.s_m == parts.tracker.s_m
 
 
+def test_step_through_the_compiled_entry_equals_the_dispatcher() -> None:
+    """Operator.step calls _step's compiled entry point once it has it: the same intents as the
+    dispatcher on every tick, and the entry is looked up again after a tick with work for Python."""
+    import os
+
+    from pcle_cli.operator.model import Operator, _step
+
+    cfg = OperatorConfig(reaction_delay_s=0.05)
+    path = TaskPath.triangle(np.zeros(2), 1e-3)
+    entry, dispatched = (Operator(cfg, path, np.random.default_rng(9)) for _ in range(2))
+    frames = _frames(6)
+    tip = np.array([0.0, 0.5e-3, 0.01])
+    used_entry = 0
+    for k in range(3000):  # long enough for draws to refill and the tremor's block to roll over
+        t = k / 200
+        frame = frames[(k // 4) % len(frames)]
+        dispatched._step_entry = None
+        b = dispatched.step(t, frame, float(k // 4), 0.1, tip)
+        used_entry += entry._step_entry is not None and entry._step_entry is not _step
+        a = entry.step(t, frame, float(k // 4), 0.1, tip)
+        assert repr(a) == repr(b), k
+        tip = tip + np.r_[a.velocity_m_s[:2], 0.0] / 200
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") == "0":
+        assert used_entry > 2900
+    assert entry._st.tobytes() == dispatched._st.tobytes()
+
+
 def test_delay_line_ring_grows_and_refuses_time_going_back() -> None:
     from pcle_cli.operator.perception import _RING_SLOTS, Perception
 

@@ -206,6 +206,9 @@ class Operator:
         #: Its own commanded axial hand motion since the start [m] (+: retract), the height
         #: where the image last looked sharp, and the lost-focus search's reference and depth.
         self._z_m, self._v_ax_cmd = 0.0, 0.0
+        #: :func:`_step`'s compiled entry for this operator's argument types (None: go through
+        #: numba's dispatcher on the next tick, which then finds it; see _entry_point).
+        self._step_entry: Any = None
         self._z_sharp_m: float | None = None
         self._search_ref_m: float | None = None
         self._search_depth_m = 0.0
@@ -239,12 +242,18 @@ class Operator:
         t_last = self._t_last
         out = np.empty((5, 3))  # lateral velocity, (unused), tremor, its velocity, motor noise
         normal = per._normal
-        has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags = _step(
-            t_s, math.nan if t_last is None else t_last, tx, ty, i_sharp, i_bright, i_has, per._pos, per._sd_m,
-            normal._buf, normal._state, per._ring_t, per._ring_v, per._ring, per._delay_s, self.sharp_good,
-            self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table, path._s, tremor._ahead_t,
-            tremor._ahead_d, tremor._ahead_v, tremor._tstate, motor._state, motor._normals, out)
+        args = (t_s, math.nan if t_last is None else t_last, tx, ty, i_sharp, i_bright, i_has, per._pos, per._sd_m,
+                normal._buf, normal._state, per._ring_t, per._ring_v, per._ring, per._delay_s, self.sharp_good,
+                self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table, path._s, tremor._ahead_t,
+                tremor._ahead_d, tremor._ahead_v, tremor._tstate, motor._state, motor._normals, out)
+        entry = self._step_entry
+        if entry is None:
+            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags = _step(*args)
+            self._step_entry = _entry_point(_step, args)
+        else:
+            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags = entry(*args)
         if flags:
+            self._step_entry = None  # Python may replace a buffer below: look the types up again
             if flags & _SEE_FLAGS:
                 per._after_see(flags & _SEE_FLAGS, t_s)
             if flags >> _ACT_FLAGS_SHIFT:
@@ -632,6 +641,23 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
                                          track_state, segments, s, tremor_t, tremor_d, tremor_v, tremor_state,
                                          motor_state, motor_normals, out)
     return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, see_flags | (act_flags << _ACT_FLAGS_SHIFT)
+
+
+def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:
+    """The compiled entry of kernel ``dispatcher`` for the types of ``args`` (the dispatcher itself if none).
+
+    numba's dispatcher works out the type of every argument on every call (~0.1 us an array
+    argument, most of a 29-argument call's cost in the loop); the compiled entry point only
+    unboxes them. It checks an array's dtype but not its dimensions or layout, so it is only
+    called with arguments of the types it was looked up for: the same buffers, or ones the
+    owners make the same way (C-contiguous float64), and the caller looks it up again after
+    any tick that left work to Python (which may replace a buffer).
+    """
+    overloads = getattr(dispatcher, "overloads", None)
+    if overloads is None:  # NUMBA_DISABLE_JIT: a plain function
+        return dispatcher
+    compiled = overloads.get(tuple(dispatcher.typeof_pyval(a) for a in args))
+    return dispatcher if compiled is None else compiled.entry_point
 
 
 def _bench_operator_tick():

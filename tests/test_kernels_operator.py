@@ -220,6 +220,67 @@ def test_step_through_the_compiled_entry_equals_the_dispatcher() -> None:
     assert entry._st.tobytes() == dispatched._st.tobytes()
 
 
+@pytest.mark.parametrize("reaction_delay_s", [0.05, 0.25])
+def test_axial_kernel_equals_the_python_reference(reaction_delay_s) -> None:
+    """The axial decision in the tick kernel (use_kernels) against Operator._axial in Python: the same
+    intents, modes and state, tick for tick, over frames that go sharp, blurred, dark and bright."""
+    from pcle_cli.operator.model import _AXIAL_MODES, Operator
+
+    cfg = OperatorConfig(reaction_delay_s=reaction_delay_s)
+    path = TaskPath.triangle(np.zeros(2), 1e-3)
+    fast, ref = (Operator(cfg, path, np.random.default_rng(11)) for _ in range(2))
+    ref.use_kernels = False
+    frames = _frames(8)
+    frames += [0.02 * frames[0], np.clip(6.0 * frames[3], 0, 1).astype(np.float32), 0.3 * frames[-1]]
+    rng = np.random.default_rng(2)
+    order = rng.integers(0, len(frames), 400)
+    tip = np.array([0.0, 0.5e-3, 0.01])
+    modes = set()
+    for k in range(4000):
+        t = k / 200
+        frame = None if k < 10 else frames[order[(k // 10) % len(order)]]
+        if k % 2:  # both entry points: step, and see + act
+            a = fast.step(t, frame, float(k // 4), 0.1, tip)
+            b = ref.step(t, frame, float(k // 4), 0.1, tip)
+        else:
+            fast.see(t, frame, float(k // 4), 0.1, tip)
+            ref.see(t, frame, float(k // 4), 0.1, tip)
+            a = fast.act(t, fast.perception.percept(t))
+            b = ref.act(t, ref.perception.percept(t))
+        assert repr(a) == repr(b), k
+        assert fast._ax.tobytes() == ref._ax.tobytes(), k
+        modes.add(a.axial_mode)
+        tip = tip + np.r_[a.velocity_m_s[:2], 0.0] / 200
+    assert modes >= {"climb", "search", "advance"}, modes  # the test reaches the state machine's branches
+    assert set(_AXIAL_MODES) >= modes
+
+
+def test_a_look_leaves_the_microscope_kernel_its_two_draws() -> None:
+    """A look (two draws in Python) between two ticks never leaves the microscope kernel fewer than
+    two draws: it used to read past the array once in a while (two operators of one seed then
+    disagreed); the position noise is the stream's draws in order."""
+    from pcle_cli.operator.perception import SEE_NO_DRAWS, Perception, _see
+
+    cfg = OperatorConfig()
+    per = Perception(cfg, np.random.default_rng(5))
+    frame = _frames(1)[0]
+    tip = np.array([0.0, 0.0, 0.0])
+    for k in range(3000):
+        t = k / 200
+        per.see(t, frame, float(k), 0.1, tip)  # a new frame every tick: a look at every integration time
+        assert int(per._normal._state[0]) + 2 <= per._normal._buf.shape[0], k
+    # Exactly two draws left before a tick with a look: the look takes them, then refills.
+    per._normal._state[0] = per._normal._buf.shape[0] - 2
+    per.see(20.0, frame, -1.0, 0.1, tip)
+    assert per._look_t_s == 20.0 and int(per._normal._state[0]) + 2 <= per._normal._buf.shape[0]
+    # The kernel refuses to read past the draws (nothing updated).
+    pos = per._pos.copy()
+    per._normal._state[0] = per._normal._buf.shape[0] - 1
+    flags = _see(100.0, 0.0, 0.0, 0.0, 0.0, False, per._pos, per._sd_m, per._normal._buf, per._normal._state,
+                 per._ring_t, per._ring_v, per._ring)
+    assert flags == SEE_NO_DRAWS and per._pos.tobytes() == pos.tobytes()
+
+
 def test_delay_line_ring_grows_and_refuses_time_going_back() -> None:
     from pcle_cli.operator.perception import _RING_SLOTS, Perception
 

@@ -34,8 +34,8 @@ import numpy as np
 
 from pcle_cli.jit import kernel
 from pcle_cli.operator.path import PathTracker, TaskPath, _track
-from pcle_cli.operator.perception import (SEE_DRAWS_LOW, SEE_RING_FULL, SEE_TIME_BACKWARDS, Percept, Perception, _delayed,
-                                          _see, _tip_xy)
+from pcle_cli.operator.perception import (SEE_DRAWS_LOW, SEE_NO_DRAWS, SEE_RING_FULL, SEE_TIME_BACKWARDS, Percept,
+                                          Perception, _delayed, _see, _tip_xy)
 from pcle_cli.operator.tremor import Tremor
 from pcle_cli.profile import OperatorConfig
 
@@ -195,25 +195,21 @@ class Operator:
                               cfg.hand_gain_error, cfg.gain_adaptation_tau_s, *path.start_xy_m.tolist(),
                               tracker.window_m, tracker.tolerance_m, path._end_x, path._end_y, path._length,
                               self.motor.tau_s])
-        # Axial state.
-        self._t_last: float | None = None
-        self._mode = "idle"
-        self._dir = -1.0  # -1 advance (towards the tissue), +1 retract
-        self._best: float | None = None
-        self._acc_sum, self._acc_n = 0.0, 0
-        self._t_window: float | None = None
-        self._t_turn: float | None = None
-        #: Its own commanded axial hand motion since the start [m] (+: retract), the height
-        #: where the image last looked sharp, and the lost-focus search's reference and depth.
-        self._z_m, self._v_ax_cmd = 0.0, 0.0
         #: :func:`_step`'s compiled entry for this operator's argument types (None: go through
         #: numba's dispatcher on the next tick, which then finds it; see _entry_point).
         self._step_entry: Any = None
-        self._z_sharp_m: float | None = None
-        self._search_ref_m: float | None = None
-        self._search_depth_m = 0.0
-        #: The operator's impression of how bright an in-focus image is (starts at the prior).
-        self.focus_brightness = cfg.brightness_focus
+        # Axial state: one array (see _AX_*; NaN stands for "none"), read and written by the axial
+        # kernel (_axial_kernel, inside _step) and by the Python reference (_axial, through the
+        # properties below, when use_kernels is False).
+        self._t_last: float | None = None
+        self._ax = np.array([0.0, -1.0, math.nan, 0.0, 0.0, math.nan, math.nan, 0.0, 0.0, math.nan, math.nan, 0.0,
+                             float(cfg.brightness_focus)])
+        #: The axial decision's parameters (see _AXP_*).
+        self._axp = np.array([cfg.dark_ratio, cfg.bright_ratio, cfg.axial_speed_mm_s, cfg.climb_speed_mm_s,
+                              cfg.climb_min_fraction, cfg.search_start_mm, cfg.search_max_mm, cfg.reaction_delay_s,
+                              cfg.visual_integration_s, cfg.weber_fraction], dtype=float)
+        #: The axial decision in the tick kernel (False: the Python reference, :meth:`_axial`).
+        self.use_kernels = True
         #: Its "sharp enough" and "poor" levels of perceived sharpness (learned: familiarise()).
         self.sharp_good, self.sharp_poor = self._levels(self.perception.vision.prior_best)
 
@@ -239,38 +235,41 @@ class Operator:
             tx, ty = _tip_xy(tip_p_m)
         i_sharp, i_bright, i_has = per._impression
         tremor, motor, tracker, path = self.tremor, self.motor, self.tracker, self.path
+        kernels = self.use_kernels
         t_last = self._t_last
         out = np.empty((5, 3))  # lateral velocity, (unused), tremor, its velocity, motor noise
         normal = per._normal
         args = (t_s, math.nan if t_last is None else t_last, tx, ty, i_sharp, i_bright, i_has, per._pos, per._sd_m,
                 normal._buf, normal._state, per._ring_t, per._ring_v, per._ring, per._delay_s, self.sharp_good,
                 self.sharp_poor, self._st, self._prm, tracker._state, path._segment_table, path._s, tremor._ahead_t,
-                tremor._ahead_d, tremor._ahead_v, tremor._tstate, motor._state, motor._normals, out)
+                tremor._ahead_d, tremor._ahead_v, tremor._tstate, motor._state, motor._normals, out,
+                kernels, self._ax, self._axp)
         entry = self._step_entry
         if entry is None:
-            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags = _step(*args)
+            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, v_ax = _step(*args)
             self._step_entry = _entry_point(_step, args)
         else:
-            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags = entry(*args)
+            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, v_ax = entry(*args)
         if flags:
             self._step_entry = None  # Python may replace a buffer below: look the types up again
             if flags & _SEE_FLAGS:
                 per._after_see(flags & _SEE_FLAGS, t_s)
             if flags >> _ACT_FLAGS_SHIFT:
                 self._after_act(flags >> _ACT_FLAGS_SHIFT, t_s, out)
-        if t_last is not None and t_s > t_last:
+        if not kernels and t_last is not None and t_s > t_last:
             self._z_m += self._v_ax_cmd * (t_s - t_last)  # the axial command it held since then
         if not has_percept:
             self._t_last = t_s
             return _intent(t_s, np.zeros(3), np.zeros(3), out[2], out[3], True, False, "wait", "idle", 0.0, gain,
                            out[4])
         done = phase == _DONE
-        v_ax = 0.0 if done else self._axial(t_s, p_bright, p_has, p_sharp, sharp)  # (reads the last tick's time)
+        if not kernels:
+            v_ax = 0.0 if done else self._axial(t_s, p_bright, p_has, p_sharp, sharp)  # (reads the last tick's time)
+            self._v_ax_cmd = v_ax
         self._t_last = t_s
-        self._v_ax_cmd = v_ax
         v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
         return _intent(t_s, out[0], v_axial, out[2], out[3], not done, done, _PHASES[phase],
-                       "idle" if done else self._mode, tracker.s_m, gain, out[4])
+                       "idle" if done else _AXIAL_MODES[int(self._ax[_AX_MODE])], tracker.s_m, gain, out[4])
 
     def _levels(self, best: float) -> tuple[float, float]:
         cfg = self.cfg
@@ -311,6 +310,34 @@ class Operator:
     def phase(self, value: str) -> None:
         self._st[_ST_PHASE] = _PHASES.index(value)
 
+    # The axial state as the Python reference (_axial and its helpers) reads and writes it: views
+    # of the slots of self._ax (more below the class), the mode by name, the window's count as an int.
+
+    @property
+    def _mode(self) -> str:
+        return _AXIAL_MODES[int(self._ax[_AX_MODE])]
+
+    @_mode.setter
+    def _mode(self, value: str) -> None:
+        self._ax[_AX_MODE] = _AXIAL_MODES.index(value)
+
+    @property
+    def _acc_n(self) -> int:
+        return int(self._ax[_AX_ACC_N])
+
+    @_acc_n.setter
+    def _acc_n(self, value: int) -> None:
+        self._ax[_AX_ACC_N] = value
+
+    @property
+    def focus_brightness(self) -> float:
+        """The operator's impression of how bright an in-focus image is (starts at the prior)."""
+        return float(self._ax[_AX_FOCUS_BRIGHTNESS])
+
+    @focus_brightness.setter
+    def focus_brightness(self, value: float) -> None:
+        self._ax[_AX_FOCUS_BRIGHTNESS] = value
+
     # ------------------------------------------------------------------ the decision
 
     def act(self, t_s: float, percept: Percept | None) -> HandIntent:
@@ -344,7 +371,13 @@ class Operator:
         if flags:
             self._after_act(flags, t_s, out)
         done = phase == _DONE
-        v_ax = 0.0 if done else self._axial(t_s, percept.brightness, percept.has_image, percept.sharpness, sharp)
+        if done:
+            v_ax = 0.0
+        elif self.use_kernels:
+            v_ax = _axial_kernel(t_s, math.nan if t_last is None else t_last, percept.brightness, percept.has_image,
+                                 percept.sharpness, sharp, self.sharp_good, self.sharp_poor, self._ax, self._axp)
+        else:
+            v_ax = self._axial(t_s, percept.brightness, percept.has_image, percept.sharpness, sharp)
         self._v_ax_cmd = v_ax
         self._t_last = t_s
         # v_ax * ASSUMED_NORMAL, component by component.
@@ -485,6 +518,159 @@ class Operator:
             self._best = max(self._best, mean)
 
 
+# ---------------------------------------------------------------------- the axial decision's kernel
+
+#: Axial modes (the kernel's codes are their indices).
+_AXIAL_MODES = ("idle", "advance", "retract", "search", "climb")
+_IDLE, _ADVANCE, _RETRACT, _SEARCH, _CLIMB = range(5)
+#: Slots of Operator._ax: mode, direction (-1 advance, towards the tissue; +1 retract), the best
+#: window mean since the last reversal, the current window's sum, count and start, the last
+#: reversal's time, its own commanded axial hand motion since the start [m] (+: retract) and the
+#: command it holds [m/s], the height where the image last looked sharp, the lost-focus search's
+#: reference and depth [m], the in-focus brightness impression. NaN: none.
+(_AX_MODE, _AX_DIR, _AX_BEST, _AX_ACC_SUM, _AX_ACC_N, _AX_T_WINDOW, _AX_T_TURN, _AX_Z_M, _AX_V_AX_CMD, _AX_Z_SHARP_M,
+ _AX_SEARCH_REF_M, _AX_SEARCH_DEPTH_M, _AX_FOCUS_BRIGHTNESS) = range(13)
+#: Slots of Operator._axp (OperatorConfig fields of the same names).
+(_AXP_DARK_RATIO, _AXP_BRIGHT_RATIO, _AXP_AXIAL_SPEED_MM_S, _AXP_CLIMB_SPEED_MM_S, _AXP_CLIMB_MIN_FRACTION,
+ _AXP_SEARCH_START_MM, _AXP_SEARCH_MAX_MM, _AXP_REACTION_DELAY_S, _AXP_VISUAL_INTEGRATION_S,
+ _AXP_WEBER_FRACTION) = range(10)
+
+
+def _slot(index: int, none_as_nan: bool = False) -> property:
+    """A property over slot ``index`` of Operator._ax (a float; with ``none_as_nan`` NaN reads and writes as None)."""
+    def get(self: Operator) -> float | None:
+        v = float(self._ax[index])
+        return None if none_as_nan and v != v else v
+
+    def put(self: Operator, value: float | None) -> None:
+        self._ax[index] = math.nan if value is None else value
+
+    return property(get, put)
+
+
+Operator._dir = _slot(_AX_DIR)  # type: ignore[attr-defined]
+Operator._best = _slot(_AX_BEST, True)  # type: ignore[attr-defined]
+Operator._acc_sum = _slot(_AX_ACC_SUM)  # type: ignore[attr-defined]
+Operator._t_window = _slot(_AX_T_WINDOW, True)  # type: ignore[attr-defined]
+Operator._t_turn = _slot(_AX_T_TURN, True)  # type: ignore[attr-defined]
+Operator._z_m = _slot(_AX_Z_M)  # type: ignore[attr-defined]
+Operator._v_ax_cmd = _slot(_AX_V_AX_CMD)  # type: ignore[attr-defined]
+Operator._z_sharp_m = _slot(_AX_Z_SHARP_M, True)  # type: ignore[attr-defined]
+Operator._search_ref_m = _slot(_AX_SEARCH_REF_M, True)  # type: ignore[attr-defined]
+Operator._search_depth_m = _slot(_AX_SEARCH_DEPTH_M)  # type: ignore[attr-defined]
+
+
+@kernel
+def _reset_climb_k(ax: np.ndarray) -> None:
+    """:meth:`Operator._reset_climb` on the state array."""
+    ax[_AX_BEST] = math.nan
+    ax[_AX_ACC_SUM] = 0.0
+    ax[_AX_ACC_N] = 0.0
+    ax[_AX_T_WINDOW] = math.nan
+    ax[_AX_T_TURN] = math.nan
+
+
+@kernel
+def _axial_kernel(t_s: float, t_last: float, brightness: float, has_image: bool, sharpness: float, sharp: float,
+                  sharp_good: float, sharp_poor: float, ax: np.ndarray, axp: np.ndarray) -> float:
+    """:meth:`Operator._axial` (with ``_move``, ``_search``, ``_climb``) on the state array ``ax``.
+
+    The same decisions and arithmetic in the same order; ``t_last`` NaN for none (and, as the
+    reference's ``t_last or t_s``, a last time of 0.0 counts as none). Python's ``min``/``max``
+    are written out with its tie rule (the first argument unless the second is beyond it).
+    """
+    bright = brightness if has_image else 0.0
+    if sharp >= sharp_good and has_image:
+        ax[_AX_Z_SHARP_M] = ax[_AX_Z_M]  # where its hand was when the image looked sharp
+        tl = t_last if (t_last == t_last and t_last != 0.0) else t_s
+        dt = t_s - tl
+        if 0.0 > dt:
+            dt = 0.0
+        a = 1.0 - math.exp(-dt / FOCUS_BRIGHTNESS_TAU_S)
+        ax[_AX_FOCUS_BRIGHTNESS] += a * (bright - ax[_AX_FOCUS_BRIGHTNESS])
+    if sharp < sharp_good:
+        focus = ax[_AX_FOCUS_BRIGHTNESS]
+        dark = bright < axp[_AXP_DARK_RATIO] * focus
+        glare = bright > axp[_AXP_BRIGHT_RATIO] * focus
+        searching = ax[_AX_SEARCH_REF_M] == ax[_AX_SEARCH_REF_M]
+        if (dark or glare) and searching and sharp < sharp_poor:
+            if dark:
+                ax[_AX_MODE], ax[_AX_DIR] = _ADVANCE, -1.0
+            else:
+                ax[_AX_MODE], ax[_AX_DIR] = _RETRACT, 1.0
+            return ax[_AX_DIR] * axp[_AXP_AXIAL_SPEED_MM_S] * 1e-3
+        if dark or glare:  # _move
+            direction = -1.0 if dark else 1.0
+            ax[_AX_MODE] = _ADVANCE if dark else _RETRACT
+            ax[_AX_DIR] = direction
+            _reset_climb_k(ax)
+            ax[_AX_SEARCH_REF_M] = math.nan
+            return direction * axp[_AXP_AXIAL_SPEED_MM_S] * 1e-3
+        if sharp < sharp_poor:  # _search
+            if not searching:
+                ax[_AX_MODE] = _SEARCH
+                _reset_climb_k(ax)
+                ax[_AX_DIR] = -1.0 if bright < ax[_AX_FOCUS_BRIGHTNESS] else 1.0
+                z_sharp = ax[_AX_Z_SHARP_M]
+                ax[_AX_SEARCH_REF_M] = z_sharp if z_sharp == z_sharp else ax[_AX_Z_M]
+                ax[_AX_SEARCH_DEPTH_M] = axp[_AXP_SEARCH_START_MM] * 1e-3
+            elif ax[_AX_MODE] != _SEARCH:
+                ax[_AX_MODE] = _SEARCH
+            deepest_m = axp[_AXP_SEARCH_MAX_MM] * 1e-3 if ax[_AX_Z_SHARP_M] == ax[_AX_Z_SHARP_M] else math.inf
+            ref = ax[_AX_SEARCH_REF_M]
+            z = ax[_AX_Z_M]
+            if z <= ref - ax[_AX_SEARCH_DEPTH_M] and ax[_AX_DIR] < 0:
+                ax[_AX_DIR] = 1.0
+                depth = ax[_AX_SEARCH_DEPTH_M] + axp[_AXP_SEARCH_START_MM] * 1e-3
+                ax[_AX_SEARCH_DEPTH_M] = deepest_m if deepest_m < depth else depth
+            elif z >= ref + axp[_AXP_SEARCH_MAX_MM] * 1e-3 and ax[_AX_DIR] > 0:
+                ax[_AX_DIR] = -1.0
+            return ax[_AX_DIR] * axp[_AXP_AXIAL_SPEED_MM_S] * 1e-3
+    ax[_AX_SEARCH_REF_M] = math.nan  # _search_reset
+    # _climb
+    judged = True
+    mean = 0.0
+    if ax[_AX_MODE] != _CLIMB:
+        ax[_AX_MODE] = _CLIMB
+        _reset_climb_k(ax)
+    if ax[_AX_T_WINDOW] != ax[_AX_T_WINDOW]:
+        ax[_AX_T_WINDOW] = t_s
+    ax[_AX_ACC_SUM] += sharpness
+    ax[_AX_ACC_N] += 1.0
+    if t_s - ax[_AX_T_WINDOW] < COMPARE_S:
+        judged = False
+    if judged:
+        mean = ax[_AX_ACC_SUM] / ax[_AX_ACC_N]
+        ax[_AX_ACC_SUM], ax[_AX_ACC_N], ax[_AX_T_WINDOW] = 0.0, 0.0, t_s
+        if ax[_AX_T_TURN] == ax[_AX_T_TURN]:
+            if t_s - ax[_AX_T_TURN] < axp[_AXP_REACTION_DELAY_S] + COMPARE_S:
+                judged = False
+            else:
+                ax[_AX_T_TURN] = math.nan
+    if judged:
+        if ax[_AX_BEST] != ax[_AX_BEST]:
+            ax[_AX_BEST] = mean
+        else:
+            looks_n = COMPARE_S / axp[_AXP_VISUAL_INTEGRATION_S]  # independent looks per window
+            if not looks_n > 1.0:
+                looks_n = 1.0
+            margin = CLIMB_MARGIN + 2.0 * axp[_AXP_WEBER_FRACTION] / math.sqrt(looks_n)
+            if mean < ax[_AX_BEST] - margin:
+                ax[_AX_DIR] = -ax[_AX_DIR]
+                ax[_AX_T_TURN] = t_s
+                ax[_AX_BEST] = math.nan
+            elif mean > ax[_AX_BEST]:
+                ax[_AX_BEST] = mean
+    x = (sharp - sharp_poor) / (sharp_good - sharp_poor)
+    if 0.0 > x:
+        x = 0.0
+    if x > 1.0:
+        x = 1.0
+    fine = x * x * (3.0 - 2.0 * x)
+    speed = axp[_AXP_CLIMB_SPEED_MM_S] * 1e-3 * (1.0 - (1.0 - axp[_AXP_CLIMB_MIN_FRACTION]) * fine)
+    return ax[_AX_DIR] * speed
+
+
 # ---------------------------------------------------------------------- the tick kernel
 
 #: Phases (the kernel's codes are their indices).
@@ -611,8 +797,8 @@ def _act(t_s: float, t_last: float, has_percept: bool, p_sharp: float, px: float
     return sharp, gain, phase, flags
 
 
-_SEE_FLAGS = SEE_TIME_BACKWARDS | SEE_DRAWS_LOW | SEE_RING_FULL
-_ACT_FLAGS_SHIFT = 3
+_SEE_FLAGS = SEE_TIME_BACKWARDS | SEE_DRAWS_LOW | SEE_RING_FULL | SEE_NO_DRAWS
+_ACT_FLAGS_SHIFT = 4
 
 
 @kernel
@@ -621,16 +807,21 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
           ring_v: np.ndarray, ring: np.ndarray, delay_s: float, sharp_good: float, sharp_poor: float, st: np.ndarray,
           prm: np.ndarray, track_state: np.ndarray, segments: np.ndarray, s: np.ndarray, tremor_t: np.ndarray,
           tremor_d: np.ndarray, tremor_v: np.ndarray, tremor_state: np.ndarray, motor_state: np.ndarray,
-          motor_normals: np.ndarray, out: np.ndarray) -> tuple[bool, float, float, bool, float, float, int, int]:
+          motor_normals: np.ndarray, out: np.ndarray, axial: bool, ax: np.ndarray,
+          axp: np.ndarray) -> tuple[bool, float, float, bool, float, float, int, int, float]:
     """One tick of :meth:`Operator.step` after the look: the microscope and the delay line
     (:func:`~pcle_cli.operator.perception._see`, ``_delayed``), then :func:`_act` on the delayed percept.
 
+    With ``axial`` the axial decision too (:func:`_axial_kernel` on ``ax``, after the held
+    command's motion since ``t_last``; 0 once done), else it is left to Python.
+
     Returns (a percept, its sharpness, brightness and has-image, the running sharpness, the
-    hand gain, the phase, flags: ``_see``'s, and ``_act``'s shifted by ``_ACT_FLAGS_SHIFT``).
+    hand gain, the phase, flags: ``_see``'s, and ``_act``'s shifted by ``_ACT_FLAGS_SHIFT``,
+    the axial speed along the assumed normal [m/s]; NaN without ``axial`` or a percept).
     """
     see_flags = _see(t_s, tx, ty, i_sharp, i_bright, i_has, pos, sd_m, normals, normal_state, ring_t, ring_v, ring)
-    if see_flags & SEE_TIME_BACKWARDS:
-        return False, math.nan, math.nan, False, math.nan, math.nan, int(st[_ST_PHASE]), see_flags
+    if see_flags & (SEE_TIME_BACKWARDS | SEE_NO_DRAWS):
+        return False, math.nan, math.nan, False, math.nan, math.nan, int(st[_ST_PHASE]), see_flags, math.nan
     slot = _delayed(t_s, delay_s, ring_t, ring)
     has_percept = slot >= 0
     p_sharp, p_bright, px, py, p_has = math.nan, math.nan, 0.0, 0.0, False
@@ -640,7 +831,17 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
     sharp, gain, phase, act_flags = _act(t_s, t_last, has_percept, p_sharp, px, py, sharp_good, sharp_poor, st, prm,
                                          track_state, segments, s, tremor_t, tremor_d, tremor_v, tremor_state,
                                          motor_state, motor_normals, out)
-    return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, see_flags | (act_flags << _ACT_FLAGS_SHIFT)
+    v_ax = math.nan
+    if axial:
+        if t_last == t_last and t_s > t_last:
+            ax[_AX_Z_M] += ax[_AX_V_AX_CMD] * (t_s - t_last)  # the axial command it held since then
+        if has_percept:
+            v_ax = 0.0
+            if phase != _DONE:
+                v_ax = _axial_kernel(t_s, t_last, p_bright, p_has, p_sharp, sharp, sharp_good, sharp_poor, ax, axp)
+            ax[_AX_V_AX_CMD] = v_ax
+    flags = see_flags | (act_flags << _ACT_FLAGS_SHIFT)
+    return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, v_ax
 
 
 def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:

@@ -246,6 +246,9 @@ class Perception:
         normal = self._normal.next
         sharp = self.vision.log_percept(frame) + self.cfg.weber_fraction * normal()
         bright = self._brightness(frame) + self.cfg.brightness_noise * normal()
+        # The microscope kernel takes its next two draws from the array without refilling it:
+        # keep them there (a look between two ticks could otherwise leave fewer than two).
+        self._normal._ensure(2)
         return float(sharp), float(min(max(bright, 0.0), 1.0))
 
     def see(self, t_s: float, frame: np.ndarray | None, frame_t_s: float, frame_cr: float, tip_p_m: np.ndarray) -> None:
@@ -277,6 +280,8 @@ class Perception:
         """What the perception kernel left to Python: an error, new draws, a longer delay line."""
         if flags & SEE_TIME_BACKWARDS:
             raise ValueError(f"time went backwards: {t_s} after {self._last_pushed_t()}")
+        if flags & SEE_NO_DRAWS:
+            raise RuntimeError("the microscope's position noise found fewer than two draws left (a look must keep them)")
         if flags & SEE_DRAWS_LOW:
             self._normal._ensure(2)
         if flags & SEE_RING_FULL:
@@ -327,8 +332,9 @@ def _tip_xy(tip_p_m: np.ndarray) -> tuple[float, float]:
 #: Slots of the delay line's ring at the start (it doubles when full).
 _RING_SLOTS = 512
 #: Flags of :func:`_see`: a push earlier than the last one (refused), fewer than two normal draws
-#: left for the next look through the microscope, the ring full.
-SEE_TIME_BACKWARDS, SEE_DRAWS_LOW, SEE_RING_FULL = 1, 2, 4
+#: left for the next look through the microscope, the ring full; fewer than two draws for this
+#: look (refused: nothing updated; Python keeps two in the array, so this is a broken invariant).
+SEE_TIME_BACKWARDS, SEE_DRAWS_LOW, SEE_RING_FULL, SEE_NO_DRAWS = 1, 2, 4, 8
 
 
 @kernel
@@ -344,6 +350,8 @@ def _see(t_s: float, tx: float, ty: float, sharp: float, bright: float, has: boo
         return SEE_TIME_BACKWARDS
     flags = 0
     last_t = pos[2]
+    if last_t == last_t and t_s > last_t and normal_state[0] + 2 > normals.shape[0]:
+        return SEE_NO_DRAWS  # (never read past the draws)
     if last_t == last_t and t_s > last_t:
         a = math.exp(-(t_s - last_t) / POSITION_NOISE_TAU_S)
         k = sd_m * math.sqrt(1 - a * a)

@@ -237,7 +237,7 @@ class Operator:
         tremor, motor, tracker, path = self.tremor, self.motor, self.tracker, self.path
         kernels = self.use_kernels
         t_last = self._t_last
-        out = np.empty((5, 3))  # lateral velocity, (unused), tremor, its velocity, motor noise
+        out = np.empty((5, 3))  # lateral velocity, axial velocity (kernels), tremor, its velocity, motor noise
         normal = per._normal
         args = (t_s, math.nan if t_last is None else t_last, tx, ty, i_sharp, i_bright, i_has, per._pos, per._sd_m,
                 normal._buf, normal._state, per._ring_t, per._ring_v, per._ring, per._delay_s, self.sharp_good,
@@ -246,10 +246,10 @@ class Operator:
                 kernels, self._ax, self._axp)
         entry = self._step_entry
         if entry is None:
-            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, v_ax = _step(*args)
+            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, mode, progress_m = _step(*args)
             self._step_entry = _entry_point(_step, args)
         else:
-            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, v_ax = entry(*args)
+            has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, mode, progress_m = entry(*args)
         if flags:
             self._step_entry = None  # Python may replace a buffer below: look the types up again
             if flags & _SEE_FLAGS:
@@ -258,18 +258,20 @@ class Operator:
                 self._after_act(flags >> _ACT_FLAGS_SHIFT, t_s, out)
         if not kernels and t_last is not None and t_s > t_last:
             self._z_m += self._v_ax_cmd * (t_s - t_last)  # the axial command it held since then
-        if not has_percept:
+        if not has_percept:  # (rows 0 and 1 of out are zeros then)
             self._t_last = t_s
-            return _intent(t_s, np.zeros(3), np.zeros(3), out[2], out[3], True, False, "wait", "idle", 0.0, gain,
-                           out[4])
+            return _intent(t_s, out[0], out[1], out[2], out[3], True, False, "wait", "idle", 0.0, gain, out[4])
         done = phase == _DONE
-        if not kernels:
-            v_ax = 0.0 if done else self._axial(t_s, p_bright, p_has, p_sharp, sharp)  # (reads the last tick's time)
-            self._v_ax_cmd = v_ax
+        if kernels:
+            self._t_last = t_s
+            return _intent(t_s, out[0], out[1], out[2], out[3], not done, done, _PHASES[phase],
+                           "idle" if done else _AXIAL_MODES[mode], progress_m, gain, out[4])
+        v_ax = 0.0 if done else self._axial(t_s, p_bright, p_has, p_sharp, sharp)  # (reads the last tick's time)
         self._t_last = t_s
+        self._v_ax_cmd = v_ax
         v_axial = np.array([v_ax * _NX, v_ax * _NY, v_ax * _NZ])
         return _intent(t_s, out[0], v_axial, out[2], out[3], not done, done, _PHASES[phase],
-                       "idle" if done else _AXIAL_MODES[int(self._ax[_AX_MODE])], tracker.s_m, gain, out[4])
+                       "idle" if done else self._mode, progress_m, gain, out[4])
 
     def _levels(self, best: float) -> tuple[float, float]:
         cfg = self.cfg
@@ -808,20 +810,21 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
           prm: np.ndarray, track_state: np.ndarray, segments: np.ndarray, s: np.ndarray, tremor_t: np.ndarray,
           tremor_d: np.ndarray, tremor_v: np.ndarray, tremor_state: np.ndarray, motor_state: np.ndarray,
           motor_normals: np.ndarray, out: np.ndarray, axial: bool, ax: np.ndarray,
-          axp: np.ndarray) -> tuple[bool, float, float, bool, float, float, int, int, float]:
+          axp: np.ndarray) -> tuple[bool, float, float, bool, float, float, int, int, int, float]:
     """One tick of :meth:`Operator.step` after the look: the microscope and the delay line
     (:func:`~pcle_cli.operator.perception._see`, ``_delayed``), then :func:`_act` on the delayed percept.
 
     With ``axial`` the axial decision too (:func:`_axial_kernel` on ``ax``, after the held
-    command's motion since ``t_last``; 0 once done), else it is left to Python.
+    command's motion since ``t_last``; 0 once done): its velocity ``v_ax * ASSUMED_NORMAL``
+    in ``out[1]``; else it is left to Python.
 
     Returns (a percept, its sharpness, brightness and has-image, the running sharpness, the
     hand gain, the phase, flags: ``_see``'s, and ``_act``'s shifted by ``_ACT_FLAGS_SHIFT``,
-    the axial speed along the assumed normal [m/s]; NaN without ``axial`` or a percept).
+    the axial mode's code, the path progress [m]).
     """
     see_flags = _see(t_s, tx, ty, i_sharp, i_bright, i_has, pos, sd_m, normals, normal_state, ring_t, ring_v, ring)
     if see_flags & (SEE_TIME_BACKWARDS | SEE_NO_DRAWS):
-        return False, math.nan, math.nan, False, math.nan, math.nan, int(st[_ST_PHASE]), see_flags, math.nan
+        return False, math.nan, math.nan, False, math.nan, math.nan, int(st[_ST_PHASE]), see_flags, 0, 0.0
     slot = _delayed(t_s, delay_s, ring_t, ring)
     has_percept = slot >= 0
     p_sharp, p_bright, px, py, p_has = math.nan, math.nan, 0.0, 0.0, False
@@ -831,7 +834,6 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
     sharp, gain, phase, act_flags = _act(t_s, t_last, has_percept, p_sharp, px, py, sharp_good, sharp_poor, st, prm,
                                          track_state, segments, s, tremor_t, tremor_d, tremor_v, tremor_state,
                                          motor_state, motor_normals, out)
-    v_ax = math.nan
     if axial:
         if t_last == t_last and t_s > t_last:
             ax[_AX_Z_M] += ax[_AX_V_AX_CMD] * (t_s - t_last)  # the axial command it held since then
@@ -840,8 +842,11 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
             if phase != _DONE:
                 v_ax = _axial_kernel(t_s, t_last, p_bright, p_has, p_sharp, sharp, sharp_good, sharp_poor, ax, axp)
             ax[_AX_V_AX_CMD] = v_ax
+            out[1, 0] = v_ax * _NX
+            out[1, 1] = v_ax * _NY
+            out[1, 2] = v_ax * _NZ
     flags = see_flags | (act_flags << _ACT_FLAGS_SHIFT)
-    return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, v_ax
+    return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, int(ax[_AX_MODE]), track_state[0]
 
 
 def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:

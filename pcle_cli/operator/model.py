@@ -198,6 +198,9 @@ class Operator:
         #: :func:`_step`'s compiled entry for this operator's argument types (None: go through
         #: numba's dispatcher on the next tick, which then finds it; see _entry_point).
         self._step_entry: Any = None
+        #: The kinds of the arguments it was looked up for (:func:`_kinds`) and that entry.
+        self._step_key: tuple[Any, ...] = ()
+        self._step_key_entry: Any = None
         # Axial state: one array (see _AX_*; NaN stands for "none"), read and written by the axial
         # kernel (_axial_kernel, inside _step) and by the Python reference (_axial, through the
         # properties below, when use_kernels is False).
@@ -247,11 +250,18 @@ class Operator:
         entry = self._step_entry
         if entry is None:
             has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, mode, progress_m = _step(*args)
-            self._step_entry = _entry_point(_step, args)
+            key = _kinds(args)
+            if key != self._step_key:
+                self._step_entry, self._step_key = _entry_point(_step, args), key
+            else:
+                self._step_entry = self._step_key_entry
         else:
             has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, mode, progress_m = entry(*args)
         if flags:
-            self._step_entry = None  # Python may replace a buffer below: look the types up again
+            # Python may replace a buffer below: the next tick checks the arguments' kinds again.
+            if self._step_entry is not None:
+                self._step_key_entry = self._step_entry
+            self._step_entry = None
             if flags & _SEE_FLAGS:
                 per._after_see(flags & _SEE_FLAGS, t_s)
             if flags >> _ACT_FLAGS_SHIFT:
@@ -849,6 +859,13 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
     return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, int(ax[_AX_MODE]), track_state[0]
 
 
+def _kinds(args: tuple[Any, ...]) -> tuple[Any, ...]:
+    """What numba's type of each argument depends on: an array's dtype, dimensions, layout,
+    writeability and alignment; the type of anything else (cheaper than numba's typeof)."""
+    return tuple((a.dtype.num, a.ndim, a.flags.c_contiguous, a.flags.f_contiguous, a.flags.writeable, a.flags.aligned)
+                 if type(a) is np.ndarray else type(a) for a in args)
+
+
 def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:
     """The compiled entry of kernel ``dispatcher`` for the types of ``args`` (the dispatcher itself if none).
 
@@ -856,8 +873,9 @@ def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:
     argument, most of a 29-argument call's cost in the loop); the compiled entry point only
     unboxes them. It checks an array's dtype but not its dimensions or layout, so it is only
     called with arguments of the types it was looked up for: the same buffers, or ones the
-    owners make the same way (C-contiguous float64), and the caller looks it up again after
-    any tick that left work to Python (which may replace a buffer).
+    owners make the same way (C-contiguous float64), and the caller checks the arguments'
+    kinds (:func:`_kinds`) again after any tick that left work to Python (which may replace a
+    buffer), looking the entry up again if they changed.
     """
     overloads = getattr(dispatcher, "overloads", None)
     if overloads is None:  # NUMBA_DISABLE_JIT: a plain function

@@ -21,6 +21,11 @@ sharpest it saw): keep the
 direction while sharpness rises, reverse when it falls, judging each move only once its
 effect can be seen (after the reaction delay), which over-corrects by about
 speed x (delay + the time sharpness takes to fall by the margin).
+
+:meth:`Operator.step` is one compiled call per tick (:func:`_step`: microscope noise, delay
+line, the tick's arithmetic :func:`_act` and the axial state machine :func:`_axial_kernel`)
+after the look at the screen; the axial state lives in one array (``Operator._ax``), which the
+Python reference (:meth:`Operator._axial`, ``use_kernels = False``) reads and writes too.
 """
 
 from __future__ import annotations
@@ -357,7 +362,8 @@ class Operator:
 
         The per-tick arithmetic (tremor sample, gain, motor noise, running sharpness, speed with
         patience, approach and path pursuit) is one kernel call, :func:`_act`; the axial
-        decision (:meth:`_axial`, a state machine) stays here.
+        decision (a state machine) another, :func:`_axial_kernel` (:meth:`_axial` in Python
+        with ``use_kernels = False``, the reference it is tested against).
         """
         tremor, motor, tracker = self.tremor, self.motor, self.tracker
         t_last = self._t_last

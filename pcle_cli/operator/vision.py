@@ -105,6 +105,9 @@ class _WeightedSpectrum:
         self._weight = np.zeros((0, 0))
         self._freq = np.zeros((0, 0))
         self._window = np.zeros((0, 0))
+        #: The window's two 1-D Hann factors (the kernels form ``win_y[i] * win_x[j]``, the
+        #: window's own product, instead of reading the 2-D table).
+        self._win_y, self._win_x = np.zeros(0), np.zeros(0)
         self._norm = 1.0
         #: Per-shape buffers of the look's kernels: the windowed contrast, its half-plane
         #: spectrum, the weight x normalisation of each coefficient and its band (see _prepare).
@@ -130,7 +133,8 @@ class _WeightedSpectrum:
         mult[:, 0] = 1.0
         if w % 2 == 0:
             mult[:, -1] = 1.0
-        win = np.hanning(h)[:, None] * np.hanning(w)[None, :]
+        self._win_y, self._win_x = np.hanning(h), np.hanning(w)
+        win = self._win_y[:, None] * self._win_x[None, :]
         # Parseval: sum |F|^2 / (h w) = sum x^2; divided by the window's mean power and the pixel count.
         self._norm = 1.0 / (float(np.mean(win**2)) * (h * w) ** 2)
         self._weight = mult * csf**2
@@ -182,12 +186,12 @@ class _WeightedSpectrum:
         if (self._one_bin and type(img) is np.ndarray and img.shape == self._in_shape
                 and (img.dtype == np.float32 or img.dtype == np.float64)):
             # The common case (a 512 x 512 frame): binned, cropped and windowed in one pass.
-            _binned_windowed_contrast(img, self._top, self._left, self._window, self._contrast)
+            _binned_windowed_contrast(img, self._top, self._left, self._win_y, self._win_x, self._contrast)
         else:
             img = self._binned(image)
             h, w = self._shape
             top, left = (img.shape[0] - h) // 2, (img.shape[1] - w) // 2
-            _windowed_contrast(img, top, left, self._window, self._contrast)
+            _windowed_contrast(img, top, left, self._win_y, self._win_x, self._contrast)
         if _RFFT_OUT:
             return np.fft.rfft2(self._contrast, out=self._spec)
         return np.fft.rfft2(self._contrast)
@@ -278,8 +282,11 @@ class NormalisedBlur(_WeightedSpectrum):
 
 
 @kernel
-def _windowed_contrast(img: np.ndarray, top: int, left: int, window: np.ndarray, out: np.ndarray) -> None:
+def _windowed_contrast(img: np.ndarray, top: int, left: int, win_y: np.ndarray, win_x: np.ndarray,
+                       out: np.ndarray) -> None:
     """``out = (crop - mean) / max(mean, LUMINANCE_FLOOR) * window``, the crop ``out.shape`` at (top, left).
+
+    The window is the outer product ``win_y[i] * win_x[j]`` (formed here, the same product).
 
     The crop's mean is a float64 sum in four interleaved partial sums (numpy sums pairwise:
     the two differ by rounding).
@@ -300,14 +307,15 @@ def _windowed_contrast(img: np.ndarray, top: int, left: int, window: np.ndarray,
     scale = max(mean, LUMINANCE_FLOOR)
     for i in range(h):
         row = img[top + i, left:left + w]
-        win = window[i]
+        wy = win_y[i]
         o = out[i]
         for j in range(w):
-            o[j] = (row[j] - mean) / scale * win[j]
+            o[j] = (row[j] - mean) / scale * (wy * win_x[j])
 
 
 @kernel
-def _binned_windowed_contrast(img: np.ndarray, top: int, left: int, window: np.ndarray, out: np.ndarray) -> None:
+def _binned_windowed_contrast(img: np.ndarray, top: int, left: int, win_y: np.ndarray, win_x: np.ndarray,
+                              out: np.ndarray) -> None:
     """:func:`_windowed_contrast` of ``img`` binned 2x2 once, without the binned image.
 
     Pixel (i, j) of the binned image is ``0.25 * (((a + b) + c) + d)`` of the four float64
@@ -337,10 +345,10 @@ def _binned_windowed_contrast(img: np.ndarray, top: int, left: int, window: np.n
     mean = ((s0 + s1) + (s2 + s3)) / (h * w)
     scale = max(mean, LUMINANCE_FLOOR)
     for i in range(h):
-        win = window[i]
+        wy = win_y[i]
         o = out[i]
         for j in range(w):
-            o[j] = (o[j] - mean) / scale * win[j]
+            o[j] = (o[j] - mean) / scale * (wy * win_x[j])
 
 
 @kernel

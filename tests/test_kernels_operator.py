@@ -50,6 +50,28 @@ def test_vision_kernels_give_the_numpy_percept_to_rounding(dtype) -> None:
     assert blur.energies(small)[0] == pytest.approx(float(np.sum(ref[blur._fine])), rel=1e-12)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("shape", [(512, 512), (513, 300), (301, 511), (260, 100)])
+def test_binning_in_the_contrast_kernel_gives_the_same_bits(dtype, shape) -> None:
+    """A frame binned once goes through _binned_windowed_contrast: the same contrast and energies,
+    bit for bit, as the numpy binning followed by _windowed_contrast."""
+    rng = np.random.default_rng(3)
+    frame = (0.2 + 0.1 * gaussian_filter(rng.random(shape), 1.5, mode="wrap")).astype(dtype)
+    fused, plain = NormalisedBlur(FIELD_DEG, 2.5, 0.01), NormalisedBlur(FIELD_DEG, 2.5, 0.01)
+    got = fused.energies(frame)
+    assert fused._one_bin
+    plain.energies(frame)
+    plain._one_bin = False  # the general path: numpy binning, then the crop's kernel
+    want = plain.energies(frame)
+    assert got == want
+    assert fused._contrast.tobytes() == plain._contrast.tobytes()
+    # A frame that needs no binning or two levels takes the general path.
+    for other in ((200, 256), (1030, 600)):
+        m = NormalisedBlur(FIELD_DEG, 2.5, 0.01)
+        m.energies(rng.random(other).astype(dtype))
+        assert not m._one_bin
+
+
 def test_tremor_clock_block_follows_the_direct_evaluation() -> None:
     tr = Tremor(OperatorConfig(), np.random.default_rng(4))
     args = (tr._w, tr._ph, tr._wm, tr._phm, tr._a, tr._dm, tr._f, tr._wd, tr._phd, tr._ad, tr._adw)
@@ -169,6 +191,94 @@ def test_step_kernel_is_see_then_act() -> None:
         assert repr(a) == repr(b), k
         tip = tip + np.r_[a.velocity_m_s[:2], 0.0] / 200  # follow its own command
     assert fused.phase == parts.phase and fused.tracker.s_m == parts.tracker.s_m
+
+
+def test_step_through_the_compiled_entry_equals_the_dispatcher() -> None:
+    """Operator.step calls _step's compiled entry point once it has it: the same intents as the
+    dispatcher on every tick, and the entry is looked up again after a tick with work for Python."""
+    import os
+
+    from pcle_cli.operator.model import Operator, _step
+
+    cfg = OperatorConfig(reaction_delay_s=0.05)
+    path = TaskPath.triangle(np.zeros(2), 1e-3)
+    entry, dispatched = (Operator(cfg, path, np.random.default_rng(9)) for _ in range(2))
+    frames = _frames(6)
+    tip = np.array([0.0, 0.5e-3, 0.01])
+    used_entry = 0
+    for k in range(3000):  # long enough for draws to refill and the tremor's block to roll over
+        t = k / 200
+        frame = frames[(k // 4) % len(frames)]
+        dispatched._step_entry = None
+        b = dispatched.step(t, frame, float(k // 4), 0.1, tip)
+        used_entry += entry._step_entry is not None and entry._step_entry is not _step
+        a = entry.step(t, frame, float(k // 4), 0.1, tip)
+        assert repr(a) == repr(b), k
+        tip = tip + np.r_[a.velocity_m_s[:2], 0.0] / 200
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") == "0":
+        assert used_entry > 2900
+    assert entry._st.tobytes() == dispatched._st.tobytes()
+
+
+@pytest.mark.parametrize("reaction_delay_s", [0.05, 0.25])
+def test_axial_kernel_equals_the_python_reference(reaction_delay_s) -> None:
+    """The axial decision in the tick kernel (use_kernels) against Operator._axial in Python: the same
+    intents, modes and state, tick for tick, over frames that go sharp, blurred, dark and bright."""
+    from pcle_cli.operator.model import _AXIAL_MODES, Operator
+
+    cfg = OperatorConfig(reaction_delay_s=reaction_delay_s)
+    path = TaskPath.triangle(np.zeros(2), 1e-3)
+    fast, ref = (Operator(cfg, path, np.random.default_rng(11)) for _ in range(2))
+    ref.use_kernels = False
+    frames = _frames(8)
+    frames += [0.02 * frames[0], np.clip(6.0 * frames[3], 0, 1).astype(np.float32), 0.3 * frames[-1]]
+    rng = np.random.default_rng(2)
+    order = rng.integers(0, len(frames), 400)
+    tip = np.array([0.0, 0.5e-3, 0.01])
+    modes = set()
+    for k in range(4000):
+        t = k / 200
+        frame = None if k < 10 else frames[order[(k // 10) % len(order)]]
+        if k % 2:  # both entry points: step, and see + act
+            a = fast.step(t, frame, float(k // 4), 0.1, tip)
+            b = ref.step(t, frame, float(k // 4), 0.1, tip)
+        else:
+            fast.see(t, frame, float(k // 4), 0.1, tip)
+            ref.see(t, frame, float(k // 4), 0.1, tip)
+            a = fast.act(t, fast.perception.percept(t))
+            b = ref.act(t, ref.perception.percept(t))
+        assert repr(a) == repr(b), k
+        assert fast._ax.tobytes() == ref._ax.tobytes(), k
+        modes.add(a.axial_mode)
+        tip = tip + np.r_[a.velocity_m_s[:2], 0.0] / 200
+    assert modes >= {"climb", "search", "advance"}, modes  # the test reaches the state machine's branches
+    assert set(_AXIAL_MODES) >= modes
+
+
+def test_a_look_leaves_the_microscope_kernel_its_two_draws() -> None:
+    """A look (two draws in Python) between two ticks never leaves the microscope kernel fewer than
+    two draws: it used to read past the array once in a while (two operators of one seed then
+    disagreed); the position noise is the stream's draws in order."""
+    from pcle_cli.operator.perception import SEE_NO_DRAWS, Perception, _see
+
+    cfg = OperatorConfig()
+    per = Perception(cfg, np.random.default_rng(5))
+    frame = _frames(1)[0]
+    tip = np.array([0.0, 0.0, 0.0])
+    for k in range(3000):
+        t = k / 200
+        per.see(t, frame, float(k), 0.1, tip)  # a new frame every tick: a look at every integration time
+        assert int(per._normal._state[0]) + 2 <= per._normal._buf.shape[0], k
+    # Exactly two draws left before a tick with a look: the look takes them, then refills.
+    per._normal._state[0] = per._normal._buf.shape[0] - 2
+    per.see(20.0, frame, -1.0, 0.1, tip)
+    assert per._look_t_s == 20.0 and int(per._normal._state[0]) + 2 <= per._normal._buf.shape[0]
+    # The kernel refuses to read past the draws (nothing updated).
+    pos = per._pos.copy()
+    per._normal._state[0] = per._normal._buf.shape[0] - 1
+    flags = _see(100.0, 0.0, 0.0, 0.0, 0.0, False, per._pos, per._sd_m, per._normal._buf, per._normal._state,
+                 per._ring_t, per._ring_v, per._ring)
+    assert flags == SEE_NO_DRAWS and per._pos.tobytes() == pos.tobytes()
 
 
 def test_delay_line_ring_grows_and_refuses_time_going_back() -> None:

@@ -112,6 +112,9 @@ def run_interactive(profile: Profile, framework: str, seed: int, run_dir: Path, 
                         duration_s=duration_s, start_clearance_um=start_clearance_um, path_file=path_file,
                         realtime=True, extra_meta=meta, gui=gui,
                         operator_factory=_factory if input_kind == "keyboard" else None)
+    from pcle_cli.trial.warmup import warm_kernels
+
+    warm_kernels(profile, framework, prior=prior, axial_variant=axial_variant)  # no compile inside the real-time loop
     # Keys typed while the world is being built are not lost: cbreak mode starts before it.
     terminal = RawTerminal() if (input_kind == "keyboard" and not gui and key_source is None) else None
     if terminal is not None:

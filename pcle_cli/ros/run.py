@@ -514,6 +514,10 @@ def write_ros_run(run: RosRun, result: RosRunResult, run_dir: Path) -> Path:
 def run_ros(profile: Profile, options: RosRunOptions, run_dir: Path,
             on_progress: Callable[[float, float], None] | None = None) -> dict[str, Any]:
     """Connect, run, write the run directory (and the bag); the summary the CLI prints."""
+    from pcle_cli.trial.warmup import warm_kernels
+
+    # the kernels compiled before the real-time loop
+    warm_kernels(profile, options.framework, prior=options.prior, axial_variant=options.axial_variant)
     run = RosRun(profile, options)
     started = False
     old = signal.getsignal(signal.SIGINT)

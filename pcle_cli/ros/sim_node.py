@@ -507,6 +507,10 @@ class SimNode:
 
 def run_sim_node(profile: Profile, options: SimNodeOptions, on_start: Any = None) -> dict[str, Any]:
     """Build, connect and run the simulator node until SIGINT/SIGTERM or the duration."""
+    from pcle_cli.trial.warmup import warm_kernels
+
+    # the kernels compiled before the real-time loop: the teleop path (MTM) or the handle's
+    warm_kernels(profile, "hybrid-teleop" if options.hand == "mtm" else "hybrid-cooperative")
     node = SimNode(profile, options)
     try:
         node.connect()

@@ -34,6 +34,10 @@ def run_one(profile: Profile, framework: str, seed: int, run_dir: Path, *, prior
     opts = TrialOptions(framework=framework, seed=seed, prior=prior, axial_variant=axial_variant,
                         duration_s=duration_s, start_clearance_um=start_clearance_um, path_file=path_file,
                         realtime=realtime, extra_meta=prior_meta(prior))
+    if realtime:  # no first-use compile inside the real-time loop
+        from pcle_cli.trial.warmup import warm_kernels
+
+        warm_kernels(profile, framework, prior=prior, axial_variant=axial_variant)
     trial = Trial(profile, opts)
     try:
         result = trial.run(on_progress=on_progress)

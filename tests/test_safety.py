@@ -304,3 +304,27 @@ def test_statistics_taken_at_acquisition_equal_those_of_the_frame_seen() -> None
     m.frame_acquired(structured, 6)  # statistics of a structured frame under index 6 ...
     v, _ = tick(m, obs(0.1, frame=np.zeros((8, 8), np.float32), frame_index=6), ADVANCE + LATERAL)
     assert m._frame_flags == (True, False) and v[2] == 0.0  # ... do not stand for another frame object
+
+
+def test_one_pass_frame_statistics_give_the_numpy_decisions() -> None:
+    """``frame_acquired``'s one-pass kernel: the same blank/saturated flags as :func:`frame_flags`, the sum as NumPy's.
+
+    Pixels exactly at float32(saturated_level) count as NumPy's float32 comparison counts them.
+    """
+    cfg = SafetyConfig()
+    rng = np.random.default_rng(3)
+    level = np.float32(cfg.saturated_level)
+    frames = [np.zeros((9, 9), np.float32), np.ones((9, 9), np.float32), rng.random((181, 181), dtype=np.float32),
+              np.full((20, 20), level, np.float32), np.full((20, 20), np.nextafter(level, np.float32(0)), np.float32),
+              np.full((30, 30), 0.3, np.float32) + rng.normal(0, 0.004, (30, 30)).astype(np.float32)]
+    nan = rng.random((16, 16), dtype=np.float32)
+    nan[3, 4] = np.nan
+    frames.append(nan)
+    for frame in frames:
+        m = monitor()[0]
+        total = m.frame_acquired(frame, 1)
+        assert m._acquired[1][2] == frame_flags(frame, cfg), frame.flat[:3]
+        if np.isfinite(frame).all():
+            assert total == pytest.approx(float(np.sum(frame, dtype=np.float64)), rel=1e-12)
+        else:
+            assert not np.isfinite(total)

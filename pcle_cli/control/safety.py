@@ -125,7 +125,8 @@ def frame_flags(frame: np.ndarray | None, cfg: SafetyConfig, frame_sum: float | 
     return blank, saturated
 
 
-def _std_below(img: np.ndarray, threshold: float, img_sum: float | None = None) -> bool:
+def _std_below(img: np.ndarray, threshold: float, img_sum: float | None = None,
+               stats: tuple[float, float, float] | None = None) -> bool:
     """``float(img.std()) < threshold``, without the two-pass std when the frame clearly has structure.
 
     For a non-negative float32 image the sums ``S1 = sum(x)`` and ``S2 = sum(x^2)`` are within
@@ -138,9 +139,10 @@ def _std_below(img: np.ndarray, threshold: float, img_sum: float | None = None) 
     gamma = (n + 1) * 2.0 ** -24
     if img.dtype == np.float32 and img.flags.c_contiguous and threshold > 0.0 and gamma < 0.01:
         flat = img.reshape(-1)
-        if float(flat.min()) >= 0.0:
-            s1 = float(flat.sum()) if img_sum is None else float(img_sum)
-            s2 = float(np.dot(flat, flat))
+        # ``stats``: (sum, sum of squares, min) from frame_statistics (float64 sums: within the same bound)
+        if (float(flat.min()) if stats is None else stats[2]) >= 0.0:
+            s1 = (float(flat.sum()) if img_sum is None else float(img_sum)) if stats is None else stats[0]
+            s2 = float(np.dot(flat, flat)) if stats is None else stats[1]
             if math.isfinite(s1) and math.isfinite(s2):
                 mean_hi = s1 / (1.0 - gamma) / n
                 var_lo = s2 / (1.0 + gamma) / n - mean_hi * mean_hi
@@ -275,6 +277,8 @@ class SafetyMonitor:
         #: Statistics of frames taken and not yet seen, by frame index: (frame, sum, flags) (:meth:`frame_acquired`).
         self._acquired: dict[int, tuple[np.ndarray, float, tuple[bool, bool]]] = {}
         self._pre_flags: tuple[bool, bool] | None = None  # the flags of frame_acquired for _sum_frame
+        self._stats = np.zeros(4)  # frame_statistics' output buffer
+        self._saturated_level_f32 = float(np.float32(cfg.saturated_level))
         self._rejected = False
         self._accepted_obs: Observation | None = None
         # The kernels' arrays, fixed at setup (safety_kernels).
@@ -324,21 +328,36 @@ class SafetyMonitor:
         self._event(t_s, "safety_state", **{k: v for k, v in rec.items() if k != "t_s"})
         self.state, self.state_cause = new, cause
 
-    def frame_acquired(self, frame: np.ndarray, index: int) -> None:
+    def frame_acquired(self, frame: np.ndarray, index: int) -> float:
         """Compute a frame's statistics (its sum, blank and saturated flags) as the pipeline takes it.
 
-        The same pure functions of the frame that :meth:`pre_step` applies when the frame
-        arrives (after the acquisition latency), computed while the frame is still in the
-        cache; :meth:`pre_step` uses them for the frame object with this index and computes
-        them itself for any other (issue 15: about 50 us per frame less in the loop).
+        The same decisions that :meth:`pre_step` makes when the frame arrives (after the
+        acquisition latency), computed while the frame is still in the cache, in one pass
+        (:func:`~pcle_cli.control.safety_kernels.frame_statistics`) for a float32 frame;
+        :meth:`pre_step` uses them for the frame object with this index and computes them
+        itself for any other (issue 15). Returns the sum of the pixels (float64; the
+        recorder's mean intensity is it over the pixel count).
         """
-        frame_sum = _frame_sum(frame)
-        flags = frame_flags(frame, self.cfg, frame_sum=frame_sum) if self.image_guards else (False, False)
+        cfg = self.cfg
+        if type(frame) is np.ndarray and frame.dtype == np.float32 and frame.flags.c_contiguous and frame.size > 0:
+            st = self._stats
+            # the level as NumPy compares it with float32 pixels (a Python float is cast to float32)
+            _sk.frame_statistics(frame.reshape(-1), self._saturated_level_f32, st)
+            frame_sum, n = float(st[0]), frame.size
+            flags = (False, False)
+            if self.image_guards:
+                saturated = bool(st[3] >= cfg.saturated_fraction * n)
+                blank = not saturated and _std_below(frame, cfg.blank_std, stats=(frame_sum, float(st[1]), float(st[2])))
+                flags = (blank, saturated)
+        else:
+            frame_sum = _frame_sum(frame)
+            flags = frame_flags(frame, cfg, frame_sum=frame_sum) if self.image_guards else (False, False)
         acquired = self._acquired
         acquired[index] = (frame, frame_sum, flags)
         if len(acquired) > 64:  # frames that never arrive (a stalled pipeline): keep the newest
             for k in sorted(acquired)[:-64]:
                 del acquired[k]
+        return frame_sum
 
     def _acquired_stats(self, frame: np.ndarray, index: int) -> tuple[float, tuple[bool, bool]] | None:
         """``(sum, flags)`` of :meth:`frame_acquired` for this frame object, dropping older entries."""

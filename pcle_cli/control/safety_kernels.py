@@ -229,3 +229,30 @@ def joint_limits(cand, use_cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, o
             r = x if x > lim[0, j] else lim[0, j]
             q_cmd[j] = r if r < lim[1, j] else lim[1, j]
     return bad
+
+
+@kernel
+def frame_statistics(flat: np.ndarray, level: float, out: np.ndarray) -> None:
+    """One pass over a frame's pixels (1-D float32): the image guards' statistics and the mean.
+
+    ``out`` (4,) gets ``[sum, sum of squares, min, count of pixels >= level]``,
+    sums in float64 in index order (``sum`` is non-finite whenever a pixel is). Replaces four
+    NumPy passes (:func:`pcle_cli.control.safety._frame_sum`, ``np.count_nonzero``, ``min``,
+    the dot of :func:`~pcle_cli.control.safety._std_below`) and the recorder's ``img.mean()``.
+    """
+    s1 = 0.0
+    s2 = 0.0
+    lo = np.inf
+    count = 0
+    for i in range(flat.shape[0]):
+        x = np.float64(flat[i])
+        s1 += x
+        s2 += x * x
+        if x < lo:
+            lo = x
+        if x >= level:
+            count += 1
+    out[0] = s1
+    out[1] = s2
+    out[2] = lo
+    out[3] = count

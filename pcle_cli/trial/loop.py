@@ -246,13 +246,14 @@ class Trial:
         self._acquired_n += 1
         t_s = self.time_s
         cr = cr_score(img)  # the pipeline's score, computed before the frame is delivered
-        self.monitor.frame_acquired(img, index)  # and its statistics for the image guards, while it is in the cache
+        # its statistics for the image guards while it is in the cache, and its mean intensity from the same pass
+        intensity = self.monitor.frame_acquired(img, index) / img.size
         clearance_m = self.world.clearance_m()  # truth: recorder only
         cp = mb = float("nan")
         if index % QUALITY_EVERY_FRAMES == 0:
             cp, mb = cpbd_score(img), mbm_score(img)
         tip_p = self.world.robot.tip_pose()[0]
-        self.recorder.frames.append([index, t_s, cr, float(img.mean()), cp, mb, clearance_m, *tip_p.tolist()])
+        self.recorder.frames.append([index, t_s, cr, intensity, cp, mb, clearance_m, *tip_p.tolist()])
         if index % self.keep_every == 0:  # frames.npz: profile.record.frames_keep_hz
             self.recorder.sample_frame(index, t_s, img)
         self._in_flight.append((self.tick + self.latency_ticks, AcquiredFrame(img, t_s, index, cr)))

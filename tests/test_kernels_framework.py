@@ -163,3 +163,30 @@ def test_compose_kernels_copies_are_their_originals_line_for_line() -> None:
         copy, original = getattr(compose_kernels, name), getattr(module, name)
         copy, original = getattr(copy, "py_func", copy), getattr(original, "py_func", original)  # NUMBA_DISABLE_JIT
         assert inspect.getsource(copy) == inspect.getsource(original), f"{module.__name__}.{name} changed: copy it"
+
+
+def test_region_point_test_on_floats_equals_the_vectorised_one() -> None:
+    """Region._contains_point (Algorithm 2's per-tick check) against matplotlib's polygon test + edge distance."""
+    from pcle_cli.focus.region import Region
+
+    rng = np.random.default_rng(5)
+    for region in (Region.equilateral_triangle(3e-3, (0.001, -0.002), 0.3),
+                   Region(np.array([[0.0, 0.0], [2e-3, 0.0], [2e-3, 1e-3], [1e-3, 0.4e-3], [0.0, 1e-3]]))):
+        pts = rng.uniform(-3e-3, 3e-3, (4000, 2)) + region.vertices_m.mean(axis=0)
+        pts = np.vstack([pts, region.vertices_m, region.vertices_m + 1e-12])  # vertices and near them
+        for margin in (1e-6, 1e-4, 5e-4):
+            want = region.contains(pts[:, 0], pts[:, 1], margin)
+            got = [region.contains(float(x), float(y), margin) for x, y in pts]
+            assert got == want.tolist()
+
+
+def test_model_normal_on_floats_equals_the_array_formula() -> None:
+    from pcle_cli.focus.prior_model import QuadricModel
+
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        m = QuadricModel(rng.normal(0, 1, 6) * [30, 30, 20, 0.1, 0.1, 0.01])
+        for x, y in rng.uniform(-2e-3, 2e-3, (50, 2)):
+            got = m.normal(float(x), float(y))
+            want = m.normal(np.array([x]), np.array([y]))[0]
+            np.testing.assert_array_equal(got, want)

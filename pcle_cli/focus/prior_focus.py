@@ -138,14 +138,14 @@ class PriorFocus:
         """Whether the tip's lateral position is inside the registration region (with margin)."""
         if self.region is None:
             return False
-        p = np.asarray(tip_p_m, dtype=np.float64).reshape(3)
-        return bool(self.region.contains(p[0], p[1], self.margin_m))
+        x, y = np.asarray(tip_p_m, dtype=np.float64).reshape(3)[:2].tolist()
+        return bool(self.region.contains(x, y, self.margin_m))
 
     def normal_at(self, tip_p_m: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
         """The axial direction ``n`` for the hybrid law: the model normal inside the region, else ``fallback``."""
         if self.model is not None and self.in_region(tip_p_m):
-            p = np.asarray(tip_p_m, dtype=np.float64).reshape(3)
-            return self.model.normal(p[0], p[1])
+            x, y = np.asarray(tip_p_m, dtype=np.float64).reshape(3)[:2].tolist()
+            return self.model.normal(x, y)
         return self._unit(fallback)
 
     def _bounded(self, delta_m: float) -> float:

@@ -9,6 +9,8 @@ inside the registration region (DESIGN §3), and is stored as YAML or JSON.
 
 from __future__ import annotations
 
+import math
+
 import json
 import os
 from pathlib import Path
@@ -161,8 +163,14 @@ class QuadricModel:
     def normal(self, x_m: np.ndarray | float, y_m: np.ndarray | float) -> np.ndarray:
         """Unit normal of the surface z - M(x, y) = 0 on its +z side (towards the probe).
 
-        Shape ``(..., 3)`` of the broadcast inputs; ``(3,)`` for scalars.
+        Shape ``(..., 3)`` of the broadcast inputs; ``(3,)`` for scalars (two Python floats: on
+        floats, the same operations in the same order).
         """
+        if type(x_m) is float and type(y_m) is float:
+            gxf, gyf = self.gradient(x_m, y_m)
+            gxf, gyf = float(gxf), float(gyf)
+            norm = math.sqrt(gxf * gxf + gyf * gyf + 1.0)
+            return np.array([-gxf / norm, -gyf / norm, 1.0 / norm])
         gx, gy = self.gradient(x_m, y_m)
         gx, gy = np.broadcast_arrays(gx, gy)
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)

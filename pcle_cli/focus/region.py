@@ -38,6 +38,7 @@ class Region:
         if self._area(v) <= 1e-18:
             raise ModelError("region: the polygon has zero area (vertices on a line or repeated)")
         self.vertices_m = v
+        self._verts_l: list[tuple[float, float]] = [(float(a), float(b)) for a, b in v]
         from matplotlib.path import Path  # imported here: matplotlib costs ~0.3 s at start-up
 
         self._path = Path(np.vstack([v, v[:1]]), closed=True)
@@ -96,8 +97,12 @@ class Region:
     def contains(self, x_m: np.ndarray | float, y_m: np.ndarray | float, margin_m: float = 0.0) -> np.ndarray | bool:
         """Whether (x, y) lies inside the polygon or within ``margin_m`` of its boundary.
 
-        Scalars in give a bool; arrays give a bool array of the broadcast shape.
+        Scalars in give a bool; arrays give a bool array of the broadcast shape. Two Python
+        floats with a positive margin (Algorithm 2's check, every control tick) take
+        :meth:`_contains_point`, the same decision on floats.
         """
+        if type(x_m) is float and type(y_m) is float and margin_m > 0 and math.isfinite(x_m + y_m):
+            return self._contains_point(x_m, y_m, margin_m)
         xa, ya = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
         pts = np.column_stack([xa.ravel(), ya.ravel()])
         inside = self._path.contains_points(pts)
@@ -105,6 +110,31 @@ class Region:
             inside |= self.boundary_distance_m(pts[:, 0], pts[:, 1]) <= margin_m
         out = inside.reshape(xa.shape)
         return bool(out) if out.ndim == 0 else out
+
+    def _contains_point(self, x: float, y: float, margin_m: float) -> bool:
+        """:meth:`contains` of one finite point with ``margin_m > 0``, on Python floats.
+
+        Within the margin of an edge (the distance as :meth:`boundary_distance_m` computes it,
+        per edge on floats) the point is inside whatever the polygon test says; farther from
+        every edge than the margin, the crossing-number test cannot meet a tie and gives the
+        true answer, which is matplotlib's ``contains_points`` for such a point.
+        """
+        verts = self._verts_l
+        inside = False
+        n = len(verts)
+        for i in range(n):
+            ax, ay = verts[i]
+            bx, by = verts[(i + 1) % n]
+            abx, aby = bx - ax, by - ay
+            rx, ry = x - ax, y - ay
+            t = (rx * abx + ry * aby) / (abx * abx + aby * aby)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            dx, dy = rx - t * abx, ry - t * aby
+            if math.sqrt(dx * dx + dy * dy) <= margin_m:
+                return True
+            if (ay > y) != (by > y) and x < ax + (y - ay) * abx / aby:
+                inside = not inside
+        return inside
 
     def to_list(self) -> list[list[float]]:
         """Vertices as nested lists (for YAML/JSON)."""

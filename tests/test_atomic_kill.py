@@ -27,9 +27,9 @@ from pcle_cli.atomic import COMPLETE_MARKER
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").is_file() or os.name != "posix",
                                 reason="needs POSIX signals and /proc")
 
-#: CPU seconds after which the child is past its imports and world set-up (about 4 s of CPU
-#: on this machine) and inside the trial loop.
-SIMULATING_CPU_S = 5.0
+#: CPU seconds after which the child is past its imports and world set-up (about 1.6 s of CPU
+#: on this machine with numba's cache warm, more while it compiles) and inside the trial loop.
+SIMULATING_CPU_S = 3.0
 
 
 def _cpu_s(pid: int) -> float:
@@ -68,7 +68,7 @@ def test_run_killed_while_simulating_leaves_nothing(tmp_path: Path, cli: Any) ->
     parent = tmp_path / "runs"
     parent.mkdir()
     out = parent / "run"
-    proc = _start_run(out, 30.0)
+    proc = _start_run(out, 60.0)
     try:
         deadline = time.monotonic() + 90.0
         # Wait until the temporary directory appears (it would only at the end of the trial)

@@ -72,8 +72,10 @@ def _cpu_s(pid: int) -> float:
 def test_signal_while_simulating(tmp_path: Path, sig: int, code: int, word: str) -> None:
     out = tmp_path / "run"
     env = {**os.environ, "COLUMNS": "200"}
+    # a 9 mm triangle: the path is not finished in the 120 s (the compiled loop runs a 3 mm one in
+    # about 3 s of CPU, when the signal would come too late)
     proc = subprocess.Popen([sys.executable, "-m", "pcle_cli", "run", "-f", "teleop", "--duration", "120",
-                             "--out", str(out)], cwd=tmp_path, env=env,
+                             "--set", "task.side_mm=9", "--out", str(out)], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 120.0

@@ -76,7 +76,10 @@ def test_signal_while_simulating(tmp_path: Path, sig: int, code: int, word: str)
     # about 3 s of CPU, when the signal would come too late)
     proc = subprocess.Popen([sys.executable, "-m", "pcle_cli", "run", "-f", "teleop", "--duration", "120",
                              "--set", "task.side_mm=9", "--out", str(out)], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            # a test run started in the background inherits SIGINT ignored (POSIX shells
+                            # ignore it for asynchronous commands), and Python then installs no handler
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120.0
         while time.monotonic() < deadline and proc.poll() is None and _cpu_s(proc.pid) < 3.0:

@@ -107,18 +107,25 @@ class SafetyLimits:
                    float(robot.lever_m), float(robot.cfg.repeatability_um) * 1e-6)
 
 
-def frame_flags(frame: np.ndarray | None, cfg: SafetyConfig, frame_sum: float | None = None) -> tuple[bool, bool]:
+def frame_flags(frame: np.ndarray | None, cfg: SafetyConfig, frame_sum: float | None = None,
+                stats: np.ndarray | None = None) -> tuple[bool, bool]:
     """``(blank, saturated)`` from the frame's own statistics (no truth).
 
     Blank: not saturated and almost no structure (std below ``blank_std``) -- a dead source or
     detector, or far out of range. Saturated: at least ``saturated_fraction`` of the pixels at
     or above ``saturated_level`` of full scale -- the front-focus / contact signature.
-    ``frame_sum`` is ``float(np.sum(frame))`` when the caller has it already.
+    ``frame_sum`` is ``float(np.sum(frame))`` when the caller has it already; ``stats`` the
+    output of :func:`~pcle_cli.control.safety_kernels.frame_statistics` for a float32 frame
+    (sum, sum of squares, min, pixels at or above float32(``saturated_level``)).
     """
     if frame is None or frame.size == 0:
         return False, False
     img = np.asarray(frame, dtype=np.float32)
-    saturated = bool(np.count_nonzero(img >= cfg.saturated_level) >= cfg.saturated_fraction * img.size)
+    at_level = np.count_nonzero(img >= cfg.saturated_level) if stats is None else stats[3]
+    saturated = bool(at_level >= cfg.saturated_fraction * img.size)
+    if stats is not None:
+        return not saturated and _std_below(img, cfg.blank_std, stats=(float(stats[0]), float(stats[1]),
+                                                                       float(stats[2]))), saturated
     # np.sum of a float32 array is a float32 sum of the same values (what _std_below's bound needs)
     same = type(frame) is np.ndarray and frame.dtype == np.float32
     blank = not saturated and _std_below(img, cfg.blank_std, frame_sum if same else None)
@@ -338,20 +345,15 @@ class SafetyMonitor:
         itself for any other (issue 15). Returns the sum of the pixels (float64; the
         recorder's mean intensity is it over the pixel count).
         """
-        cfg = self.cfg
+        stats = None
         if type(frame) is np.ndarray and frame.dtype == np.float32 and frame.flags.c_contiguous and frame.size > 0:
-            st = self._stats
+            stats = self._stats
             # the level as NumPy compares it with float32 pixels (a Python float is cast to float32)
-            _sk.frame_statistics(frame.reshape(-1), self._saturated_level_f32, st)
-            frame_sum, n = float(st[0]), frame.size
-            flags = (False, False)
-            if self.image_guards:
-                saturated = bool(st[3] >= cfg.saturated_fraction * n)
-                blank = not saturated and _std_below(frame, cfg.blank_std, stats=(frame_sum, float(st[1]), float(st[2])))
-                flags = (blank, saturated)
+            _sk.frame_statistics(frame.reshape(-1), self._saturated_level_f32, stats)
+            frame_sum = float(stats[0])
         else:
             frame_sum = _frame_sum(frame)
-            flags = frame_flags(frame, cfg, frame_sum=frame_sum) if self.image_guards else (False, False)
+        flags = frame_flags(frame, self.cfg, frame_sum, stats) if self.image_guards else (False, False)
         acquired = self._acquired
         acquired[index] = (frame, frame_sum, flags)
         if len(acquired) > 64:  # frames that never arrive (a stalled pipeline): keep the newest

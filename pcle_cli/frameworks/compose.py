@@ -355,21 +355,32 @@ class ComposedFramework:
         assert mapping is not None, "reset() first"
         if mapping._clutched or mapping._p_mtm0 is None:
             mapping.clutch(False, mtm_p, tip_p)  # a release (or the first anchor); else clutch() changes nothing
-        tick = int(round(float(obs.t_s) * gate.clock_hz))
         sc = self._scratch
         sc[0] = lat.dt_s
         sc[1] = lat.max_speed_m_s
+        tick, new_frame, hybrid = self._gate_scratch(obs, lock)
+        out = np.empty(6)
+        if _teleop_autofocus_tick(mtm_p, mtm_R, tip_p, tip_R, mapping.kernel_params(), sc, gate._ring, gate._rt,
+                                  gate._rp, out):
+            return None
+        return self._fused_done(obs, tick, hybrid, new_frame, out, lock)
+
+    def _gate_scratch(self, obs: Observation, lock: bool) -> tuple[int, bool, bool]:
+        """The fused kernels' shared scratch entries (the gate's speed, the lock, the tick, hybrid or not).
+
+        Returns ``(tick, new_frame, hybrid)``; the lateral law's two entries are the caller's.
+        """
+        ax = self.axial_source
+        gate = ax.gate
+        tick = int(round(float(obs.t_s) * gate.clock_hz))
+        sc = self._scratch
         sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
         sc[3] = 1.0 if lock else 0.0
         sc[4] = tick
         new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
         hybrid = ax.mode != "operator" and not new_frame
         sc[14] = 1.0 if hybrid else 0.0
-        out = np.empty(6)
-        if _teleop_autofocus_tick(mtm_p, mtm_R, tip_p, tip_R, mapping.kernel_params(), sc, gate._ring, gate._rt,
-                                  gate._rp, out):
-            return None
-        return self._fused_done(obs, tick, hybrid, new_frame, out, lock)
+        return tick, new_frame, hybrid
 
     def _fused_done(self, obs: Observation, tick: int, hybrid: bool, new_frame: bool, out: np.ndarray,
                     lock: bool) -> Command:
@@ -404,16 +415,10 @@ class ComposedFramework:
                 and F.dtype is _F64 and tip_p.dtype is _F64 and tip_R.dtype is _F64 and F.shape == (6,)
                 and tip_p.shape == (3,) and tip_R.shape == (3, 3)):
             return None
-        tick = int(round(float(obs.t_s) * gate.clock_hz))
         sc = self._scratch
         sc[0] = lat.alpha_m_s_per_n
         sc[1] = lat.alpha_rad_s_per_nm
-        sc[2] = gate.speed_m_s if gate.ticks_left > 0 else 0.0  # the gate's speed, read before its tick
-        sc[3] = 1.0 if lock else 0.0
-        sc[4] = tick
-        new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
-        hybrid = ax.mode != "operator" and not new_frame
-        sc[14] = 1.0 if hybrid else 0.0
+        tick, new_frame, hybrid = self._gate_scratch(obs, lock)
         out = np.empty(6)
         if _admittance_autofocus_tick(F, tip_p, tip_R, sc, gate._ring, gate._rt, gate._rp, out):
             return None

@@ -302,9 +302,8 @@ class VirtualMTM:
         force (3,) and a finite torque (n,) clipped to the efforts, as floats; both are held
         as given (the lists are kept: do not modify them).
         """
-        self._hold_force(f_base)
         self._tau_list = tau
-        self._sum_list = [a + b for a, b in zip(tau, self._hand_tau)]
+        self._hold_force(f_base)  # and the sum of both
         self._send(self._sum_list)
         self._tau_sent = self._f_sent = True
 

@@ -22,9 +22,6 @@ def _invoke(*args: str) -> Any:
     return CliRunner().invoke(app, list(args))
 
 
-def _assert_one_error_line(res: Any) -> str:
-    return one_error_line(res)  # exit 2, one error line, nothing else on stderr
-
 
 @pytest.fixture(scope="module")
 def registration(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, Path]:
@@ -69,7 +66,7 @@ def test_registered_model_follows_the_true_retina(registration: tuple[dict[str, 
 
 
 def test_too_few_samples_refused_by_the_cli(tmp_path: Path) -> None:
-    line = _assert_one_error_line(_invoke("register", "--samples", "3", "--out", str(tmp_path / "p.yaml"), "--json"))
+    line = one_error_line(_invoke("register", "--samples", "3", "--out", str(tmp_path / "p.yaml"), "--json"))
     assert "--samples" in line
     assert not (tmp_path / "p.yaml").exists()
 
@@ -82,7 +79,7 @@ def test_bad_register_input(tmp_path: Path, case: str) -> None:
         "no-region-file": ("--region", str(tmp_path / "none.csv"), "--out", str(tmp_path / "p.yaml")),
         "not-hybrid": ("--framework", "teleop", "--out", str(tmp_path / "p.yaml")),
     }[case]
-    line = _assert_one_error_line(_invoke("register", *args, "--json"))
+    line = one_error_line(_invoke("register", *args, "--json"))
     assert ("--out" if case in ("bad-suffix", "no-folder") else "--region" if case == "no-region-file"
             else "hybrid") in line, line
 
@@ -95,7 +92,7 @@ def collinear_region(tmp_path: Path) -> Path:
 
 
 def test_collinear_region_refused(collinear_region: Path, tmp_path: Path) -> None:
-    line = _assert_one_error_line(_invoke("register", "--region", str(collinear_region), "--set", "task.duration_s=1",
+    line = one_error_line(_invoke("register", "--region", str(collinear_region), "--set", "task.duration_s=1",
                                           "--out", str(tmp_path / "p.yaml"), "--json"))
     assert "zero area" in line or "line" in line, line
     assert not (tmp_path / "p.yaml").exists()
@@ -113,14 +110,14 @@ def test_collinear_region_refused_before_the_scan(collinear_region: Path, tmp_pa
         return original(self, *a, **k)
 
     monkeypatch.setattr(Trial, "run", counting_run)
-    _assert_one_error_line(_invoke("register", "--region", str(collinear_region), "--set", "task.duration_s=0.2",
+    one_error_line(_invoke("register", "--region", str(collinear_region), "--set", "task.duration_s=0.2",
                                    "--out", str(tmp_path / "p.yaml"), "--json"))
     assert calls == []
 
 
 def test_unfinished_scan_is_refused_and_saves_no_prior(tmp_path: Path) -> None:
     """A scan that runs out of time mid-lap would fit part of the region: refused, nothing written."""
-    line = _assert_one_error_line(_invoke("register", "--set", "task.duration_s=3", "--out", str(tmp_path / "p.yaml"),
+    line = one_error_line(_invoke("register", "--set", "task.duration_s=3", "--out", str(tmp_path / "p.yaml"),
                                           "--json"))
     assert "did not finish its lap" in line and "task.duration_s=" in line, line
     assert not (tmp_path / "p.yaml").exists()
@@ -150,7 +147,7 @@ def test_unfinished_scan_advice_is_enough_time(registration: tuple[dict[str, Any
     cut_s = round(0.4 * needed_s, 2)
     res = _invoke("register", "--set", "task.side_mm=0.5", "--set", f"task.duration_s={cut_s}",
                   "--out", str(tmp_path / "p.yaml"), "--json")
-    line = _assert_one_error_line(res)
+    line = one_error_line(res)
     assert res.stderr == line + "\n", repr(res.stderr)  # no blank line before it
     advice_s = float(re.search(r"task\.duration_s=([0-9.e+]+)", line).group(1))
     assert needed_s <= advice_s <= 2.0 * needed_s, (needed_s, advice_s, line)

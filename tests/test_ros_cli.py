@@ -23,16 +23,13 @@ pytest.importorskip("rosbags")
 SHORT = ["--duration", "0.5", "--set", "imaging.frame_px=256"]
 
 
-def _one_line(res) -> str:
-    return one_error_line(res)  # exit 2, one error line, nothing else on stderr
-
 
 def test_without_ros_backend_ros_says_what_to_install(cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "rospy", None)  # import rospy -> ImportError, as without ROS
     monkeypatch.setattr("pcle_cli.ros.env.SYSTEM_ROS_DIRS", ())
     for args in (("run", "--backend", "ros", "-f", "hybrid-teleop", "--out", str(tmp_path / "r")),
                  ("sim-node", "--duration", "1")):
-        line = _one_line(cli(*args))
+        line = one_error_line(cli(*args))
         assert "needs ROS 1" in line and "apt-get install ros-core python3-rospy" in line and "noetic" in line
     assert not (tmp_path / "r").exists()
 
@@ -46,20 +43,20 @@ def test_without_ros_backend_ros_says_what_to_install(cli, tmp_path: Path, monke
     (("--backend", "ros", "--input", "keyboard"), "drop --input/--gui"),
     (("--backend", "ros", "-f", "nope"), "nope"),
 ])
-def test_bad_ros_options_exit_2_with_one_line(cli, tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
+def test_bad_ros_options_exit_2_withone_error_line(cli, tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
     (tmp_path / "exists.bag").write_bytes(b"")
-    line = _one_line(cli("run", "--out", str(tmp_path / "r"), *(a.format(tmp=tmp_path) for a in args)))
+    line = one_error_line(cli("run", "--out", str(tmp_path / "r"), *(a.format(tmp=tmp_path) for a in args)))
     assert needle in line, line
     assert not (tmp_path / "r").exists()
 
 
-def test_no_master_is_one_line(cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_no_master_isone_error_line(cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from ros_support import require_ros
 
     require_ros()
     monkeypatch.setenv("ROS_MASTER_URI", f"http://127.0.0.1:{free_port()}")
     for args in (("run", "--backend", "ros", "-f", "teleop", "--out", str(tmp_path / "r")), ("sim-node",)):
-        assert "no ROS master answers" in _one_line(cli(*args))
+        assert "no ROS master answers" in one_error_line(cli(*args))
 
 
 def test_bag_of_a_simulated_run_is_read_by_rosbags_and_rosbag(cli, tmp_path: Path) -> None:
@@ -113,11 +110,11 @@ def test_bag_of_a_simulated_run_is_read_by_rosbags_and_rosbag(cli, tmp_path: Pat
         assert debian == {k: (v["type"], v["count"]) for k, v in topics.items()}
 
 
-def test_report_of_a_file_that_is_not_a_bag_is_one_line(cli, tmp_path: Path) -> None:
+def test_report_of_a_file_that_is_not_a_bag_isone_error_line(cli, tmp_path: Path) -> None:
     bad = tmp_path / "bad.bag"
     bad.write_bytes(b"#ROSBAG V2.0\nnot really")
-    assert "not a readable ROS 1 bag" in _one_line(cli("report", str(bad)))
-    assert "not found" in _one_line(cli("report", str(tmp_path / "missing.bag")))
+    assert "not a readable ROS 1 bag" in one_error_line(cli("report", str(bad)))
+    assert "not found" in one_error_line(cli("report", str(tmp_path / "missing.bag")))
 
 
 PUBLISHER_21 = """

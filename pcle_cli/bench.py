@@ -69,10 +69,11 @@ class StageTiming:
 def time_stage(fn: Callable[[], object], min_calls: int = 50, min_time_s: float = 0.5, warmup: int = 5) -> tuple[int, float, float]:
     """Time ``fn`` one call at a time; return (calls, median_ms, p99_ms).
 
-    A timed callable may carry two attributes: ``between``, a zero-argument callable run after
+    A timed callable may carry three attributes: ``between``, a zero-argument callable run after
     every call outside the timing (e.g. the physics ticks between two control ticks, so that
-    each timed tick sees a new state, as in the loop), and ``min_calls``, fewer calls for a slow
-    stage (a whole process start).
+    each timed tick sees a new state, as in the loop); ``min_calls``, fewer calls for a slow
+    stage (a whole process start); and ``close``, which ``pcle bench`` calls when the stage is
+    timed (a trial's frame worker).
     """
     between = getattr(fn, "between", None)
     min_calls = int(getattr(fn, "min_calls", min_calls))

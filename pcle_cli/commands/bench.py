@@ -30,12 +30,17 @@ def run_bench(names: list[str] | None, min_time_s: float, threads_n: int) -> dic
     out: dict[str, Any] = {}
     try:
         for name, spec in stages.items():
+            fn = None
             try:
                 fn = spec.setup()
                 calls, med, p99 = time_stage(fn, min_time_s=min_time_s)
             except PcleInputError as exc:  # e.g. the optional BRISQUE extra is absent
                 out[name] = {"skipped": str(exc), "description": spec.description}
                 continue
+            finally:
+                close = getattr(fn, "close", None)  # a stage's resources (a trial's frame worker)
+                if close is not None:
+                    close()
             out[name] = {"median_ms": med, "p99_ms": p99, "calls_n": calls,
                          "margin_ms": FRAME_BUDGET_MS - med, "description": spec.description}
         machine = machine_info()

@@ -39,6 +39,7 @@ def run(
     bag: Annotated[Path | None, typer.Option("--bag", help="Record the run's topics as a ROS 1 bag (rosbags; ROS itself not needed).")] = None,
     sets: SetOpt = None,
     figures: Annotated[bool, typer.Option("--figures/--no-figures", help="Draw the run directory's figures (path, CR, clearance; about 1 s with matplotlib's import).")] = True,
+    frame_worker: Annotated[bool | None, typer.Option("--frame-worker/--no-frame-worker", help="Make each frame's pixels and scores in a worker process on a second CPU during its acquisition latency (the same run, sooner); default: when this process may use two CPUs.")] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Run one trial of FRAMEWORK on the simulated SHER, eye phantom and operator.
@@ -95,7 +96,7 @@ def run(
         outcome = run_one(prof, framework, prof.seed, run_dir, prior=model, axial_variant=axial or prof.focus.axial,
                           duration_s=duration, start_clearance_um=start_clearance_um,
                           path_file=str(path) if path else None, realtime=realtime, on_progress=progress.path,
-                          figures=figures)
+                          figures=figures, frame_worker=frame_worker)
     _print_outcome(outcome, json_out)
 
 

@@ -284,7 +284,6 @@ class SafetyMonitor:
         #: Statistics of frames taken and not yet seen, by frame index: (frame, sum, flags) (:meth:`frame_acquired`).
         self._acquired: dict[int, tuple[np.ndarray, float, tuple[bool, bool]]] = {}
         self._pre_flags: tuple[bool, bool] | None = None  # the flags of frame_acquired for _sum_frame
-        self._stats = np.zeros(4)  # frame_statistics' output buffer
         self._saturated_level_f32 = float(np.float32(cfg.saturated_level))
         self._rejected = False
         self._accepted_obs: Observation | None = None
@@ -336,30 +335,42 @@ class SafetyMonitor:
         self.state, self.state_cause = new, cause
 
     def frame_acquired(self, frame: np.ndarray, index: int) -> float:
-        """Compute a frame's statistics (its sum, blank and saturated flags) as the pipeline takes it.
+        """Compute a frame's statistics as the pipeline takes it and keep them for its arrival.
 
-        The same decisions that :meth:`pre_step` makes when the frame arrives (after the
-        acquisition latency), computed while the frame is still in the cache, in one pass
-        (:func:`~pcle_cli.control.safety_kernels.frame_statistics`) for a float32 frame;
-        :meth:`pre_step` uses them for the frame object with this index and computes them
-        itself for any other (issue 15). Returns the sum of the pixels (float64; the
-        recorder's mean intensity is it over the pixel count).
+        :meth:`frame_statistics` and :meth:`frame_taken` in one call. Returns the sum of the
+        pixels (float64; the recorder's mean intensity is it over the pixel count).
+        """
+        frame_sum, flags = self.frame_statistics(frame)
+        self.frame_taken(frame, index, frame_sum, flags)
+        return frame_sum
+
+    def frame_statistics(self, frame: np.ndarray) -> tuple[float, tuple[bool, bool]]:
+        """A frame's sum and its ``(blank, saturated)`` flags, as :meth:`pre_step` decides them on arrival.
+
+        Computed while the frame is still in the cache, in one pass
+        (:func:`~pcle_cli.control.safety_kernels.frame_statistics`) for a float32 frame. It reads
+        only the monitor's configuration, so the frame pipeline's worker thread may call it
+        while the loop steps the monitor (issue 15).
         """
         stats = None
         if type(frame) is np.ndarray and frame.dtype == np.float32 and frame.flags.c_contiguous and frame.size > 0:
-            stats = self._stats
+            stats = np.zeros(4)
             # the level as NumPy compares it with float32 pixels (a Python float is cast to float32)
             _sk.frame_statistics(frame.reshape(-1), self._saturated_level_f32, stats)
             frame_sum = float(stats[0])
         else:
             frame_sum = _frame_sum(frame)
         flags = frame_flags(frame, self.cfg, frame_sum, stats) if self.image_guards else (False, False)
+        return frame_sum, flags
+
+    def frame_taken(self, frame: np.ndarray, index: int, frame_sum: float, flags: tuple[bool, bool]) -> None:
+        """Keep a taken frame's :meth:`frame_statistics` for :meth:`pre_step`, which uses them for this
+        frame object with this index when it arrives and computes them itself for any other."""
         acquired = self._acquired
         acquired[index] = (frame, frame_sum, flags)
         if len(acquired) > 64:  # frames that never arrive (a stalled pipeline): keep the newest
             for k in sorted(acquired)[:-64]:
                 del acquired[k]
-        return frame_sum
 
     def _acquired_stats(self, frame: np.ndarray, index: int) -> tuple[float, tuple[bool, bool]] | None:
         """``(sum, flags)`` of :meth:`frame_acquired` for this frame object, dropping older entries."""

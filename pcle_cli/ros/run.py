@@ -49,7 +49,7 @@ from pcle_cli.ros.convert import image_of, joy_pressed, pose_of, twist_linear, w
 from pcle_cli.ros.haptics import MTMHaptics
 from pcle_cli.ros.node import RosNode, RosStartError, msg_class
 from pcle_cli.ros.teleop_state import TeleopStateMachine
-from pcle_cli.trial.loop import QUALITY_EVERY_FRAMES
+from pcle_cli.trial.frame_pipeline import QUALITY_EVERY_FRAMES
 from pcle_cli.trial.recorder import AXIAL_MODES, Recorder
 from pcle_cli.trial.task_metrics import TaskMetrics, metrics_of_columns
 

@@ -48,6 +48,9 @@ from pcle_cli.sim.tissue import RetinaSurface
 from pcle_cli.sim.tissue_kernels import signed_ray_kin
 
 Vec = NDArray[np.float64]
+#: What the imager needs for one frame (:meth:`World.frame_inputs`):
+#: ``(distance_m, tissue_xy_m, roll_rad, lateral_velocity_m_s, t_s)``, the arguments of ``Imager.render``.
+FrameInputs = tuple[float, Vec, float, Vec, float]
 
 #: Stream ids of the world's random generators (``default_rng([seed, id])``).
 STREAMS: dict[str, int] = {
@@ -389,22 +392,31 @@ class World:
         distance = min(max(c, 0.0), FAR_DISTANCE_M) if math.isfinite(c) else FAR_DISTANCE_M
         return distance, xy, float(self.robot.joint_state()[0][4]), v_lat[:2].copy()
 
-    def render_frame(self, lateral_velocity_m_s: Any = None) -> NDArray[np.float32]:
-        """The pCLE frame at the current pose (attaches the profile's imager on first use).
+    def frame_inputs(self, lateral_velocity_m_s: Any = None) -> FrameInputs:
+        """What the imager needs for the frame taken now: ``(distance_m, xy_m, roll_rad, v_lat_m_s, t_s)``.
 
-        ``lateral_velocity_m_s`` overrides the lens velocity over the tissue used for motion blur.
+        The pose part of :meth:`render_frame` (the imager is attached on first use): the
+        lens and eye are read here, at the frame's tick, so that the pixels can be made later
+        or on another thread (:class:`~pcle_cli.trial.frame_pipeline.FramePipeline`) by
+        ``imager.render(*inputs)``. ``lateral_velocity_m_s`` overrides the lens velocity over the
+        tissue used for motion blur.
         """
         if self.imager is None:
             self.attach_imager()
         distance, xy, roll, v_lat = self.imaging_inputs()
         if lateral_velocity_m_s is not None:
             v_lat = np.asarray(lateral_velocity_m_s, dtype=float).reshape(2)
-        frame = self.imager.render(distance, xy, roll, v_lat, self.time_s)
         if self.gui:
             self.robot.sync_body()  # exact stepping: show the SHER where the recurrence has it
         # This frame's end is the next one's exposure start (lens relative to the eye).
         self._exposure_anchor = (self.tick, self.robot.tip_pose()[0] - self.eye.offset_m)
-        return frame
+        return distance, xy, roll, v_lat, self.time_s
+
+    def render_frame(self, lateral_velocity_m_s: Any = None) -> NDArray[np.float32]:
+        """The pCLE frame at the current pose: :meth:`frame_inputs` rendered at once."""
+        inputs = self.frame_inputs(lateral_velocity_m_s)
+        assert self.imager is not None
+        return self.imager.render(*inputs)
 
 
 def _disconnect(client: int) -> None:

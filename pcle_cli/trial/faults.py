@@ -108,6 +108,10 @@ class FaultInjector:
                 return f
         return None
 
+    def frame_stalled(self, t_s: float) -> bool:
+        """Whether no frame arrives from the acquisition at ``t_s`` (what :meth:`frame` returns ``None`` for)."""
+        return self._image and self._active("image-stall", t_s) is not None
+
     def frame(self, t_s: float, img: np.ndarray) -> np.ndarray | None:
         """The frame as it arrives (``None``: no frame arrives); precedence as in :data:`STREAM_PRECEDENCE`."""
         if not self._image:

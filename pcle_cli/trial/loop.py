@@ -37,22 +37,16 @@ from pcle_cli.control.qp import VelocityQP
 from pcle_cli.control.safety import SafetyLimits, SafetyMonitor
 from pcle_cli.profile.faults import parse_faults
 from pcle_cli.trial.faults import FaultInjector, FaultTracker
-from pcle_cli.focus.cr import cr as cr_score
-from pcle_cli.focus.metrics import cpbd as cpbd_score
-from pcle_cli.focus.metrics import mbm as mbm_score
 from pcle_cli.frameworks.base import Command, FrameworkContext, Observation
 from pcle_cli.frameworks.registry import get_spec
 from pcle_cli.trial.devices import make_device
+from pcle_cli.trial.frame_pipeline import QUALITY_EVERY_FRAMES, FrameJob, FramePipeline, TakenFrame
 from pcle_cli.operator.model import Operator, practice_frames
 from pcle_cli.operator.path import TaskPath
 from pcle_cli.profile import Profile
 from pcle_cli.trial.recorder import AXIAL_MODES, Recorder
 from pcle_cli.sim.world import World
 from pcle_cli.trial.task_metrics import TaskMetrics, contact_summary, metrics_of_columns
-
-#: Frames on which CPBD and MBM are computed (about 10 ms each): every Nth frame (2 Hz at 60 Hz).
-QUALITY_EVERY_FRAMES = 30
-
 
 @dataclass(frozen=True)
 class LoopRates:
@@ -102,6 +96,9 @@ class TrialOptions:
     faults: tuple[Any, ...] = ()
     #: Open PyBullet's GUI instead of a DIRECT client (``pcle run --gui``; needs a display).
     gui: bool = False
+    #: Make each frame's pixels and scores in a worker process during its acquisition latency
+    #: (:mod:`pcle_cli.trial.frame_pipeline`): the same run, sooner on a machine with a free CPU.
+    frame_worker: bool = False
 
 
 @dataclass(frozen=True)
@@ -112,6 +109,19 @@ class AcquiredFrame:
     t_s: float
     index: int
     cr: float
+
+
+@dataclass
+class PendingFrame:
+    """A frame taken and not yet delivered: the truth at its acquisition and the job making its pixels."""
+
+    t_s: float
+    index: int
+    clearance_m: float
+    tip_p: list[float]
+    job: FrameJob
+    #: The frame once its job's result is recorded (:meth:`Trial._settle`).
+    settled: AcquiredFrame | None = None
 
 
 def latency_ticks(latency_s: float, physics_hz: int) -> int:
@@ -189,6 +199,11 @@ class Trial:
         self.fault_tracker = FaultTracker(self.injected, self.control_dt_s, profile.safety.frame_timeout_s,
                                           block_detect_m=profile.safety.tracking_error_factor
                                           * self.monitor.limits.repeatability_m)
+        #: Makes the frames' pixels and scores, in a worker process when there is a latency to hide it in.
+        self.frames = FramePipeline(self.world.imager, self.injector, self.monitor,
+                                    worker=options.frame_worker and self.latency_ticks > 0,
+                                    max_in_flight=self.latency_ticks // self.rates.imaging_every + 2,
+                                    max_frame_px=int(profile.imaging.frame_px))
         self.wrench = np.zeros(6)
         self.wrench_t_s = -1.0
         self.mtm_p: np.ndarray | None = None
@@ -200,7 +215,7 @@ class Trial:
         self.frame_index = -1
         self.frame_cr = 0.0
         #: Frames acquired and not yet delivered, as (arrival tick, frame), in arrival order.
-        self._in_flight: deque[tuple[int, AcquiredFrame]] = deque()
+        self._in_flight: deque[tuple[int, PendingFrame]] = deque()
         self._acquired_n = 0
         self.last_cmd: Command | None = None
         self.last_qd = np.zeros(5)
@@ -239,31 +254,47 @@ class Trial:
         self.tick += 1
 
     def _acquire_frame(self) -> None:
-        img = self.injector.frame(self.time_s, self.world.render_frame())
-        if img is None:  # injected stall: no frame arrives, the last one ages
-            return
-        index = self._acquired_n
-        self._acquired_n += 1
+        """Take a frame now: read the pose, start its pixels and scores, queue it for its arrival tick."""
         t_s = self.time_s
-        cr = cr_score(img)  # the pipeline's score, computed before the frame is delivered
-        # its statistics for the image guards while it is in the cache, and its mean intensity from the same pass
-        intensity = self.monitor.frame_acquired(img, index) / img.size
+        inputs = self.world.frame_inputs()
+        stalled = self.injector.frame_stalled(t_s)
+        index = self._acquired_n
+        # A stalled frame's pixels are made all the same (the imager's frame count moves on) and dropped.
+        job = self.frames.submit(inputs, t_s, not stalled and index % QUALITY_EVERY_FRAMES == 0, keep=not stalled)
+        if stalled:  # injected stall: no frame arrives, the last one ages
+            return
+        self._acquired_n += 1
         clearance_m = self.world.clearance_m()  # truth: recorder only
-        cp = mb = float("nan")
-        if index % QUALITY_EVERY_FRAMES == 0:
-            cp, mb = cpbd_score(img), mbm_score(img)
-        tip_p = self.world.robot.tip_pose()[0]
-        self.recorder.frames.append([index, t_s, cr, intensity, cp, mb, clearance_m, *tip_p.tolist()])
+        tip_p = self.world.robot.tip_pose()[0].tolist()
+        self._in_flight.append((self.tick + self.latency_ticks, PendingFrame(t_s, index, clearance_m, tip_p, job)))
+
+    def _settle(self, pending: PendingFrame) -> AcquiredFrame:
+        """Wait for a pending frame's job and record it (once): frames.csv, frames.npz, the monitor's statistics."""
+        if pending.settled is not None:
+            return pending.settled
+        taken: TakenFrame = pending.job.result()
+        img, index, t_s = taken.image, pending.index, pending.t_s
+        # the image guards' statistics, kept for the frame's arrival; the mean intensity from the same pass
+        self.monitor.frame_taken(img, index, taken.frame_sum, taken.flags)
+        intensity = taken.frame_sum / img.size
+        self.recorder.frames.append([index, t_s, taken.cr, intensity, taken.cpbd, taken.mbm, pending.clearance_m,
+                                     *pending.tip_p])
         if index % self.keep_every == 0:  # frames.npz: profile.record.frames_keep_hz
             self.recorder.sample_frame(index, t_s, img)
-        self._in_flight.append((self.tick + self.latency_ticks, AcquiredFrame(img, t_s, index, cr)))
+        pending.settled = AcquiredFrame(img, t_s, index, taken.cr)
+        return pending.settled
 
     def _deliver_frames(self) -> None:
         """Put the frames whose arrival tick has come on the screen (the latest one shows)."""
         in_flight = self._in_flight
         while in_flight and in_flight[0][0] <= self.tick:
-            frame = in_flight.popleft()[1]
+            frame = self._settle(in_flight.popleft()[1])
             self.frame, self.frame_t_s, self.frame_index, self.frame_cr = frame.image, frame.t_s, frame.index, frame.cr
+
+    def flush_frames(self) -> None:
+        """Record the frames still in flight (taken, not yet arrived), as a run's end needs them."""
+        for _, pending in self._in_flight:
+            self._settle(pending)
 
     def observe(self) -> Observation:
         """The measurements of this tick (what the real system could read)."""
@@ -380,6 +411,7 @@ class Trial:
                     misses += 1
             if on_progress is not None and self.tick % report_every == 0:
                 on_progress(self.time_s, self.progress_fraction())
+        self.flush_frames()
         wall = time.perf_counter() - wall0
         metrics = self.metrics()
         return TrialResult(metrics, self.done, self.time_s, wall, misses)
@@ -390,12 +422,14 @@ class Trial:
 
     def metrics(self) -> TaskMetrics:
         """Task metrics of what has been recorded so far."""
+        self.flush_frames()
         traj, frames = self.recorder.columns()
         return metrics_of_columns(traj, frames, self.profile.focus.thresholds.t2, self.control_dt_s, self.time_s,
                                   fov_um=self.profile.imaging.fov_um)
 
     def close(self) -> None:
-        """Release the physics client."""
+        """Stop the frame worker and release the physics client."""
+        self.frames.close()
         self.world.close()
 
 
@@ -421,7 +455,7 @@ def write_run(trial: Trial, result: TrialResult, run_dir: Path, figures: bool = 
         "path_coverage": round(trial.progress_fraction(), 6),
     }
     timing = {"wall_time_s": round(result.wall_time_s, 3), "rtf": round(result.rtf, 2),
-              "deadline_misses": result.deadline_misses}
+              "deadline_misses": result.deadline_misses, "frame_worker": trial.frames.worker}
 
     def _plots(tmp: Path, traj: dict[str, np.ndarray], frames: dict[str, np.ndarray]) -> None:
         from pcle_cli import plots

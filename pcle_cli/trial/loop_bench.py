@@ -5,7 +5,11 @@
   running hybrid-teleop trial; the physics ticks and frames between two control ticks run
   outside the timing, so every timed tick sees a new state.
 - ``trial_second``: one simulated second of the whole loop (600 physics ticks, 200 control
-  ticks, 60 frames): 1000 ms / its median is the real-time factor.
+  ticks, 60 frames) as ``pcle run`` runs it: 1000 ms / its median is the real-time factor.
+  With two CPUs the frames are made in the frame worker process during their latency
+  (:mod:`pcle_cli.trial.frame_pipeline`); ``trial_second_inline`` is the same second on one
+  CPU, without the worker (about what each trial of a study costs, whose processes keep every
+  CPU busy).
 - ``physics_step``: one :meth:`World.step` (SHER command path, PyBullet tick, the MTM's client)
   at the joint targets a hybrid-teleop trial commanded, in their order.
 - ``clearance``: one clearance ray query (the cache miss, what a new joint state costs) at the
@@ -27,11 +31,13 @@ from itertools import cycle
 import numpy as np
 
 from pcle_cli.profile import load_profile
+from pcle_cli.trial.frame_pipeline import frame_worker_default
 from pcle_cli.trial.loop import Trial, TrialOptions
 
 
-def _warm_trial(framework: str = "hybrid-teleop", warm_s: float = 1.0) -> Trial:
-    trial = Trial(load_profile(), TrialOptions(framework=framework, seed=0, duration_s=3600.0))
+def _warm_trial(framework: str = "hybrid-teleop", warm_s: float = 1.0, frame_worker: bool = False) -> Trial:
+    trial = Trial(load_profile(), TrialOptions(framework=framework, seed=0, duration_s=3600.0,
+                                               frame_worker=frame_worker))
     while trial.time_s < warm_s:
         trial.step()
     return trial
@@ -63,8 +69,8 @@ def _setup_control_tick() -> Callable[[], object]:
     return tick
 
 
-def _setup_trial_second() -> Callable[[], object]:
-    trial = _warm_trial()
+def _setup_trial_second(frame_worker: bool | None = None) -> Callable[[], object]:
+    trial = _warm_trial(frame_worker=frame_worker_default() if frame_worker is None else frame_worker)
     n = trial.rates.physics_hz
 
     def second() -> object:
@@ -72,7 +78,12 @@ def _setup_trial_second() -> Callable[[], object]:
             trial.step()
         return trial.tick
 
+    second.close = trial.close  # type: ignore[attr-defined]
     return second
+
+
+def _setup_trial_second_inline() -> Callable[[], object]:
+    return _setup_trial_second(frame_worker=False)
 
 
 def _trial_record(seconds: float = 2.0) -> tuple[Trial, list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
@@ -139,7 +150,8 @@ def _setup_startup() -> Callable[[], object]:
 #: Timed stages for ``pcle bench`` (name -> (setup, description)); ``pcle_cli.bench`` collects them.
 BENCH_STAGES = {
     "control_tick": (_setup_control_tick, "the whole control tick as the loop runs it (hybrid-teleop): operator, devices, observation, safety, framework, QP, truth"),
-    "trial_second": (_setup_trial_second, "one simulated second of the whole loop (hybrid-teleop): 1000 ms / this = real-time factor"),
+    "trial_second": (_setup_trial_second, "one simulated second of the whole loop (hybrid-teleop) as `pcle run` runs it (frame worker when 2 CPUs): 1000 ms / this = real-time factor"),
+    "trial_second_inline": (_setup_trial_second_inline, "the same second on one CPU, frames made in the loop's process (as in a study's worker)"),
     "physics_step": (_setup_physics_step, "one World.step (SHER command path, PyBullet, MTM) at a hybrid-teleop trial's joint targets"),
     "clearance": (_setup_clearance, "one clearance ray query (cache miss) at a hybrid-teleop trial's lens poses"),
     "startup": (_setup_startup, "a whole `pcle run` process of 0.01 s (6 ticks): start, imports, world, first tick, run directory written"),

@@ -29,11 +29,19 @@ def load_prior_file(path: str | Path) -> Any:
 def run_one(profile: Profile, framework: str, seed: int, run_dir: Path, *, prior: Any | None = None,
             axial_variant: str = "combined", duration_s: float | None = None,
             start_clearance_um: float | None = None, path_file: str | None = None, realtime: bool = False,
-            on_progress: Callable[[float, float], None] | None = None, figures: bool = True) -> dict[str, Any]:
-    """Run one trial, write its run directory (with its figures when ``figures``) and return the run summary for the CLI."""
+            on_progress: Callable[[float, float], None] | None = None, figures: bool = True,
+            frame_worker: bool | None = None) -> dict[str, Any]:
+    """Run one trial, write its run directory (with its figures when ``figures``) and return the run summary for the CLI.
+
+    ``frame_worker``: make the frames in a worker process (:mod:`pcle_cli.trial.frame_pipeline`;
+    the same run either way); ``None`` chooses it when the process may use two CPUs.
+    """
+    from pcle_cli.trial.frame_pipeline import frame_worker_default
+
     opts = TrialOptions(framework=framework, seed=seed, prior=prior, axial_variant=axial_variant,
                         duration_s=duration_s, start_clearance_um=start_clearance_um, path_file=path_file,
-                        realtime=realtime, extra_meta=prior_meta(prior))
+                        realtime=realtime, extra_meta=prior_meta(prior),
+                        frame_worker=frame_worker_default() if frame_worker is None else frame_worker)
     if realtime:  # no first-use compile inside the real-time loop
         from pcle_cli.trial.warmup import warm_kernels
 
@@ -65,6 +73,7 @@ def run_outcome(trial: Trial, result: Any, out_dir: Path, note: str | None = Non
         "run_dir": str(out_dir),
         "done": result.done,
         "rtf": round(result.rtf, 2),
+        "frame_worker": trial.frames.worker,
         "deadline_misses": result.deadline_misses,
         "axial": (opts.axial_variant if opts.prior is not None else "optimizer") if autofocus else None,
         "metrics": result.metrics.as_dict(),

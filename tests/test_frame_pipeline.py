@@ -1,0 +1,119 @@
+"""The frame worker: the same run with and without it, its errors raised in the loop, nothing left running."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pcle_cli.cli import app
+from pcle_cli.profile import load_profile
+from pcle_cli.trial.frame_pipeline import FramePipeline, frame_worker_default
+from pcle_cli.trial.loop import Trial, TrialOptions
+
+needs_fork = pytest.mark.skipif(not frame_worker_default(), reason="needs fork and two CPUs")
+
+
+def _run(frame_worker: bool, framework: str = "hybrid-teleop", duration_s: float = 2.5,
+         faults: tuple[str, ...] = ()) -> Trial:
+    prof = load_profile()
+    if faults:
+        from pcle_cli.profile import build_profile, profile_to_dict
+
+        d = profile_to_dict(prof)
+        d["safety"]["faults"] = list(faults)
+        prof = build_profile(d)
+    trial = Trial(prof, TrialOptions(framework=framework, seed=3, duration_s=duration_s, frame_worker=frame_worker))
+    try:
+        trial.run()
+    finally:
+        trial.close()
+    return trial
+
+
+def _same(a: list[list[float]], b: list[list[float]]) -> bool:
+    return np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True)
+
+
+@needs_fork
+@pytest.mark.parametrize("framework", ["hybrid-teleop", "hybrid-cooperative"])
+def test_the_worker_gives_the_same_run(framework: str) -> None:
+    # image faults on the way: a stall (frames made and dropped) and blank frames (replaced in the worker)
+    faults = ("image-stall@0.6:0.2", "image-blank@1.2:0.1")
+    inline, worker = _run(False, framework, faults=faults), _run(True, framework, faults=faults)
+    assert worker.frames.worker and not inline.frames.worker
+    assert _same(inline.recorder.traj, worker.recorder.traj)
+    assert _same(inline.recorder.frames, worker.recorder.frames)
+    assert inline.recorder.events == worker.recorder.events
+    assert [int(i) for i in worker.recorder.sampled_index] == [int(i) for i in inline.recorder.sampled_index]
+    for a, b in zip(inline.recorder.sampled_frames, worker.recorder.sampled_frames):
+        assert np.array_equal(a, b)
+    # the stall dropped frames; the frames in flight at the end were recorded (flush)
+    n = len(worker.recorder.frames)
+    assert n < math.ceil(2.5 * 60) and worker._acquired_n == n
+    # the quality frames carry CPBD and MBM from the worker
+    assert math.isfinite(worker.recorder.frames[0][4]) and math.isfinite(worker.recorder.frames[0][5])
+
+
+class _Breaks:
+    """An imager whose third frame fails."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def render(self, *inputs: object) -> np.ndarray:
+        self.n += 1
+        if self.n == 3:
+            raise ValueError("the imager broke on frame 3")
+        return np.full((8, 8), 0.25, np.float32)
+
+
+class _Passes:
+    def frame(self, t_s: float, img: np.ndarray) -> np.ndarray:
+        return img
+
+
+class _Stats:
+    def frame_statistics(self, img: np.ndarray) -> tuple[float, tuple[bool, bool]]:
+        return float(img.sum()), (False, False)
+
+
+@needs_fork
+def test_an_error_in_the_worker_is_raised_for_its_frame_and_close_stops_it() -> None:
+    pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=True, max_in_flight=2, max_frame_px=8)
+    inputs = (0.001, np.zeros(2), 0.0, np.zeros(2), 0.0)
+    jobs = [pipe.submit(inputs, 0.0, quality=False) for _ in range(3)]
+    first = jobs[0].result()
+    assert first is not None and first.image.shape == (8, 8) and first.frame_sum == pytest.approx(16.0)
+    assert jobs[1].result() is not None
+    with pytest.raises(ValueError, match="broke on frame 3"):
+        jobs[2].result()
+    proc = pipe._proc
+    pipe.close()
+    pipe.close()  # idempotent
+    assert proc is not None and not proc.is_alive()
+
+
+def test_without_the_worker_frames_are_made_at_once() -> None:
+    pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=False)
+    inputs = (0.001, np.zeros(2), 0.0, np.zeros(2), 0.0)
+    assert pipe.submit(inputs, 0.0, quality=False).result() is not None
+    assert pipe._proc is None
+
+
+@needs_fork
+def test_pcle_run_reports_the_worker(tmp_path: Path) -> None:
+    runner = CliRunner()
+    for flag, expected in (("--frame-worker", True), ("--no-frame-worker", False)):
+        out = tmp_path / flag.strip("-")
+        res = runner.invoke(app, ["run", "-f", "cooperative", "--duration", "0.5", "--no-figures", "--out", str(out),
+                                  flag, "--json"])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout)["frame_worker"] is expected
+        assert json.loads((out / "timing.json").read_text())["frame_worker"] is expected
+    a, b = (tmp_path / "frame-worker" / "frames.csv").read_bytes(), (tmp_path / "no-frame-worker" / "frames.csv").read_bytes()
+    assert a == b

@@ -14,8 +14,8 @@ The worker is a process forked at the first frame of the loop: it inherits the i
 noise bank, frame count), the fault injector and the monitor's configuration, and never
 touches PyBullet. It takes the frames in acquisition order, so the imager's noise stream and
 its at-rest reuse see the same sequence as in the loop's own process, and a run is the same
-bytes with the worker and without it (``tests/test_frame_pipeline.py``). The inputs go over a
-pipe as plain floats; the image comes back through a ring of slots in shared memory.
+bytes with the worker and without it (``tests/test_frame_pipeline.py``). The inputs, the scores
+and the image go through a ring of slots in shared memory, without a system call per frame.
 
 A thread instead of a process was measured and rejected: the GIL's hand-overs between the two
 threads' many short Python steps made a simulated second 1.7x *slower* in wall time (149 against
@@ -33,7 +33,9 @@ import math
 import mmap
 import multiprocessing as mp
 import os
+import platform
 import signal
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -82,8 +84,16 @@ def take_frame(imager: Any, inputs: tuple[Any, ...], t_s: float, injector: Any, 
 
 
 def frame_worker_default() -> bool:
-    """Whether a lone trial should make its frames in a worker process: fork exists and two CPUs are ours."""
-    return "fork" in mp.get_all_start_methods() and len(_cpus()) >= 2
+    """Whether a lone trial should make its frames in a worker process: on x86-64, with fork and two CPUs of ours.
+
+    x86-64 because the worker and the loop hand frames over through shared memory without
+    locks, which relies on its ordering of stores (see :func:`_worker_main`).
+    """
+    return _worker_possible() and len(_cpus()) >= 2
+
+
+def _worker_possible() -> bool:
+    return platform.machine().lower() in ("x86_64", "amd64") and "fork" in mp.get_all_start_methods()
 
 
 def _cpus() -> set[int]:
@@ -108,44 +118,84 @@ class FrameJob:
         return self._value
 
 
-def _plain(inputs: tuple[Any, ...]) -> tuple[Any, ...]:
-    """The inputs as plain Python floats (what crosses the pipe; the same float64 values)."""
-    distance, xy, roll, v, t = inputs
-    return (float(distance), (float(xy[0]), float(xy[1])), float(roll), (float(v[0]), float(v[1])), float(t))
+#: The worker's and a waiting loop's poll period [s] (assumption: a frame is needed two frame
+#: periods after it is taken, 1.7 ms of wall time at 20x real time; a sleep of 50 us wakes after
+#: about 0.1 ms with Linux's default timer slack).
+POLL_S = 50e-6
+#: How long the loop waits for a frame before it calls the worker wedged [s] (assumption).
+WAIT_LIMIT_S = 60.0
+
+# The shared block: a header of int64 counters, then per slot a request, a reply and an image.
+_H_SENT, _H_DONE, _H_STOP = 0, 1, 2
+_REQ_N = 8  # distance, x, y, roll, vx, vy, t_s, quality
+_REP_N = 9  # status, cr, frame_sum, blank, saturated, cpbd, mbm, rows, columns
+_OK, _STALLED, _FAILED = 1.0, 2.0, 3.0
 
 
-def _worker_main(imager: Any, injector: Any, monitor: Any, conn: Any, parent_end: Any, shared: mmap.mmap,
-                 slots_n: int, slot_floats: int) -> None:
-    """The worker's loop: one frame's inputs in, its scores out (the image into its slot), until EOF or ``None``."""
-    parent_end.close()  # the fork copied the parent's end: without this, the parent's exit is no EOF here
+def _views(shared: mmap.mmap, slots_n: int, slot_floats: int) -> tuple[np.ndarray, ...]:
+    """The header, requests, replies and images in the shared block (the same layout in both processes)."""
+    hdr = np.frombuffer(shared, dtype=np.int64, count=4)
+    off = hdr.nbytes
+    req = np.frombuffer(shared, dtype=np.float64, count=slots_n * _REQ_N, offset=off).reshape(slots_n, _REQ_N)
+    off += req.nbytes
+    rep = np.frombuffer(shared, dtype=np.float64, count=slots_n * _REP_N, offset=off).reshape(slots_n, _REP_N)
+    off += rep.nbytes
+    img = np.frombuffer(shared, dtype=np.float32, count=slots_n * slot_floats, offset=off).reshape(slots_n, slot_floats)
+    return hdr, req, rep, img
+
+
+def _block_bytes(slots_n: int, slot_floats: int) -> int:
+    return 4 * 8 + slots_n * (_REQ_N + _REP_N) * 8 + slots_n * slot_floats * 4
+
+
+def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, slots_n: int, slot_floats: int,
+                 conn: Any, parent_end: Any, parent_pid: int) -> None:
+    """The worker's loop: take each request in order, write its reply and image, publish it; until told to stop.
+
+    Requests and replies go through the shared block, so that neither side makes a system call
+    per frame (a pipe's write, which wakes the other process, cost the loop about 60 us a frame
+    on this machine): the worker polls the request counter every :data:`POLL_S`. A reply is
+    written before the done counter that publishes it, and x86-64 keeps stores in order
+    (:func:`frame_worker_default` offers the worker on x86-64 only). An exception goes over the
+    pipe. The worker stops when told, or when its parent has gone.
+    """
+    parent_end.close()  # the fork copied the parent's end
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    slots = np.frombuffer(shared, dtype=np.float32).reshape(slots_n, slot_floats)
+    hdr, req, rep, img = _views(shared, slots_n, slot_floats)
     job = 0
-    while True:
+    idle = 0
+    sleep = time.sleep
+    while not hdr[_H_STOP]:
+        if job >= hdr[_H_SENT]:
+            idle += 1
+            if idle % 2048 == 0 and os.getppid() != parent_pid:
+                break
+            sleep(POLL_S)
+            continue
+        idle = 0
+        k = job % slots_n
+        distance, x, y, roll, vx, vy, t_s, quality = req[k].tolist()
+        inputs = (distance, np.array([x, y]), roll, np.array([vx, vy]), t_s)
         try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            break
-        if msg is None:
-            break
-        inputs, t_s, quality = msg
-        try:
-            taken = take_frame(imager, inputs, t_s, injector, monitor, quality)
+            taken = take_frame(imager, inputs, t_s, injector, monitor, quality != 0.0)
             if taken is None:
-                reply: Any = None
+                rep[k, 0] = _STALLED
             else:
-                img = np.ascontiguousarray(taken.image, dtype=np.float32)
-                if img.size > slot_floats:
-                    raise RuntimeError(f"frame of {img.size} px does not fit the shared slot of {slot_floats}")
-                slots[job % slots_n, :img.size] = img.ravel()
-                reply = (img.shape, taken.cr, taken.frame_sum, taken.flags, taken.cpbd, taken.mbm)
+                frame = np.ascontiguousarray(taken.image, dtype=np.float32)
+                if frame.size > slot_floats or frame.ndim != 2:
+                    raise RuntimeError(f"a frame of shape {frame.shape} does not fit the shared slot of {slot_floats} px")
+                img[k, :frame.size] = frame.ravel()
+                rep[k, 1:] = (taken.cr, taken.frame_sum, taken.flags[0], taken.flags[1], taken.cpbd, taken.mbm,
+                              frame.shape[0], frame.shape[1])
+                rep[k, 0] = _OK
         except Exception as exc:  # the parent raises it when it asks for this frame
-            reply = exc
+            rep[k, 0] = _FAILED
+            try:
+                conn.send(exc)
+            except Exception:  # an exception that does not pickle
+                conn.send(RuntimeError(f"frame worker: {exc!r}"))
         job += 1
-        try:
-            conn.send(reply)
-        except (BrokenPipeError, OSError):
-            break
+        hdr[_H_DONE] = job  # publishes the reply written above
     conn.close()
 
 
@@ -155,12 +205,13 @@ class FramePipeline:
     ``imager``, ``injector`` and ``monitor`` are the arguments of :func:`take_frame`; the worker
     is forked at the first :meth:`submit` (so after every frame rendered before the loop) and
     uses its inherited copies. ``max_in_flight`` bounds the frames submitted and not yet
-    collected (the latency in frames, plus one); the shared ring has two slots more.
+    collected (the latency in frames, plus one); the shared ring has two slots more. Where the
+    worker cannot run (not x86-64, or no fork) the frames are made at once whatever ``worker`` says.
     """
 
     def __init__(self, imager: Any, injector: Any, monitor: Any, worker: bool, max_in_flight: int = 4,
                  max_frame_px: int = 512) -> None:
-        self.worker = bool(worker)
+        self.worker = bool(worker) and _worker_possible()
         self._args = (imager, injector, monitor)
         self._slots_n = max(2, int(max_in_flight) + 2)
         self._slot_floats = int(max_frame_px) ** 2
@@ -182,45 +233,65 @@ class FramePipeline:
             self._start()
         while self._sent - self._got >= self._slots_n - 1:  # the ring is full: collect the oldest first
             self._receive()
-        self._conn.send((_plain(inputs), float(t_s), bool(quality)))
+        distance, xy, roll, v, _ = inputs
         job = self._sent
-        self._sent += 1
+        self._req[job % self._slots_n] = (float(distance), float(xy[0]), float(xy[1]), float(roll), float(v[0]),
+                                          float(v[1]), float(t_s), 1.0 if quality else 0.0)
+        self._sent = job + 1
+        self._hdr[_H_SENT] = self._sent  # publishes the request written above
         if not keep:
             self._dropped.add(job)
         return FrameJob(self, job)
 
     def _start(self) -> None:
         ctx = mp.get_context("fork")
-        self._shared = mmap.mmap(-1, self._slots_n * self._slot_floats * 4)  # anonymous, shared across the fork
-        self._slots = np.frombuffer(self._shared, dtype=np.float32).reshape(self._slots_n, self._slot_floats)
-        self._conn, child = ctx.Pipe(duplex=True)
+        self._shared = mmap.mmap(-1, _block_bytes(self._slots_n, self._slot_floats))  # anonymous, shared across the fork
+        self._hdr, self._req, self._rep, self._img = _views(self._shared, self._slots_n, self._slot_floats)
+        self._conn, child = ctx.Pipe(duplex=False)
         # No CPU pinning: cdcfca2 pinned the worker and the loop to separate CPUs against the
         # scheduler's wake-affine placement; measured again here (hybrid-teleop, 20 s, twice each)
         # it made no difference (39.0 / 44.1 ms against 40.0 / 41.8 ms per simulated second), and a
         # pinned process suffers when another job holds its CPU.
         self._proc = ctx.Process(target=_worker_main, name="pcle-frames", daemon=True,
-                                 args=(*self._args, child, self._conn, self._shared, self._slots_n,
-                                       self._slot_floats))
+                                 args=(*self._args, self._shared, self._slots_n, self._slot_floats, child,
+                                       self._conn, os.getpid()))
         self._proc.start()
         child.close()
 
+    def _wait(self, job: int) -> None:
+        """Wait until the worker has published ``job``: spin for a moment, then poll, checking that it lives."""
+        hdr = self._hdr
+        t0 = time.perf_counter()
+        spin_until = t0 + 2e-3
+        while hdr[_H_DONE] <= job:
+            now = time.perf_counter()
+            if now < spin_until:
+                continue
+            if not self._proc.is_alive():
+                raise RuntimeError(f"the frame worker stopped (exit code {self._proc.exitcode})")
+            if now - t0 > WAIT_LIMIT_S:
+                raise RuntimeError(f"the frame worker gave no frame in {WAIT_LIMIT_S:g} s")
+            time.sleep(POLL_S)
+
     def _receive(self) -> None:
-        try:
-            got = self._conn.recv()
-        except EOFError:
-            raise RuntimeError(f"the frame worker stopped (exit code {self._proc.exitcode})") from None
         job = self._got
-        self._got += 1
+        if self._hdr[_H_DONE] <= job:
+            self._wait(job)
+        self._got = job + 1
+        k = job % self._slots_n
+        status, cr, frame_sum, blank, saturated, cp, mb, rows, cols = self._rep[k].tolist()
+        if status == _FAILED:
+            got: TakenFrame | None | BaseException = self._conn.recv()
+        elif status == _STALLED:
+            got = None
+        else:
+            n = int(rows) * int(cols)
+            image = self._img[k, :n].reshape(int(rows), int(cols)).copy()
+            got = TakenFrame(image, cr, frame_sum, (blank != 0.0, saturated != 0.0), cp, mb)
         if job in self._dropped:
             self._dropped.discard(job)
             return
-        if got is None or isinstance(got, BaseException):
-            self._replies[job] = got
-            return
-        shape, cr, frame_sum, flags, cp, mb = got
-        n = int(np.prod(shape))
-        image = self._slots[job % self._slots_n, :n].reshape(shape).copy()
-        self._replies[job] = TakenFrame(image, cr, frame_sum, tuple(flags), cp, mb)  # type: ignore[arg-type]
+        self._replies[job] = got
 
     def _result(self, job: int) -> TakenFrame | None:
         while self._got <= job:
@@ -231,19 +302,16 @@ class FramePipeline:
         return got
 
     def close(self) -> None:
-        """Stop the worker after the frames it has (idempotent)."""
+        """Stop the worker after the frame it is making (idempotent)."""
         if self._proc is None:
             return
-        try:
-            self._conn.send(None)
-        except OSError:
-            pass
-        self._conn.close()
+        self._hdr[_H_STOP] = 1
         self._proc.join(timeout=5.0)
         if self._proc.is_alive():  # pragma: no cover - a wedged worker
             self._proc.kill()
             self._proc.join()
         self._proc = None
+        self._conn.close()
 
     def __del__(self) -> None:
         try:

@@ -117,3 +117,18 @@ def test_pcle_run_reports_the_worker(tmp_path: Path) -> None:
         assert json.loads((out / "timing.json").read_text())["frame_worker"] is expected
     a, b = (tmp_path / "frame-worker" / "frames.csv").read_bytes(), (tmp_path / "no-frame-worker" / "frames.csv").read_bytes()
     assert a == b
+
+
+def test_where_the_worker_cannot_start_the_frames_are_made_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    import multiprocessing.process as mpp
+
+    def refuse(self: object) -> None:
+        raise AssertionError("daemonic processes are not allowed to have children")
+
+    monkeypatch.setattr(mpp.BaseProcess, "start", refuse)
+    pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=True, max_in_flight=2, max_frame_px=8)
+    inputs = (0.001, np.zeros(2), 0.0, np.zeros(2), 0.0)
+    got = pipe.submit(inputs, 0.0, quality=False).result()
+    assert got is not None and got.frame_sum == pytest.approx(16.0)
+    assert pipe.worker is False and pipe._proc is None
+    pipe.close()

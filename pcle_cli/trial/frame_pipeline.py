@@ -231,6 +231,8 @@ class FramePipeline:
             return FrameJob(None, -1, take_frame(imager, inputs, t_s, injector, monitor, quality))
         if self._proc is None:
             self._start()
+            if not self.worker:
+                return self.submit(inputs, t_s, quality, keep)
         while self._sent - self._got >= self._slots_n - 1:  # the ring is full: collect the oldest first
             self._receive()
         distance, xy, roll, v, _ = inputs
@@ -244,6 +246,7 @@ class FramePipeline:
         return FrameJob(self, job)
 
     def _start(self) -> None:
+        """Fork the worker; where that fails (a daemonic process may not have children) make the frames at once."""
         ctx = mp.get_context("fork")
         self._shared = mmap.mmap(-1, _block_bytes(self._slots_n, self._slot_floats))  # anonymous, shared across the fork
         self._hdr, self._req, self._rep, self._img = _views(self._shared, self._slots_n, self._slot_floats)
@@ -252,11 +255,18 @@ class FramePipeline:
         # scheduler's wake-affine placement; measured again here (hybrid-teleop, 20 s, twice each)
         # it made no difference (39.0 / 44.1 ms against 40.0 / 41.8 ms per simulated second), and a
         # pinned process suffers when another job holds its CPU.
-        self._proc = ctx.Process(target=_worker_main, name="pcle-frames", daemon=True,
-                                 args=(*self._args, self._shared, self._slots_n, self._slot_floats, child,
-                                       self._conn, os.getpid()))
-        self._proc.start()
-        child.close()
+        proc = ctx.Process(target=_worker_main, name="pcle-frames", daemon=True,
+                           args=(*self._args, self._shared, self._slots_n, self._slot_floats, child, self._conn,
+                                 os.getpid()))
+        try:
+            proc.start()
+        except (AssertionError, OSError):  # "daemonic processes are not allowed to have children", no memory
+            self.worker = False  # nothing was submitted yet: the same frames, made here
+            self._conn.close()
+        else:
+            self._proc = proc
+        finally:
+            child.close()
 
     def _wait(self, job: int) -> None:
         """Wait until the worker has published ``job``: spin for a moment, then poll, checking that it lives."""

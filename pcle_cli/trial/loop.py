@@ -6,17 +6,21 @@ when the profile is validated), and :meth:`Trial.step` advances exactly one phys
 
 Per physics tick::
 
-    if tick % imaging_every == 0:  acquire a pCLE frame (sim renders it, pipeline scores it)
-                                   and queue it for its arrival tick (tick + latency ticks)
-    deliver the frames whose arrival tick has come (the latest becomes the frame on screen)
+    if tick % imaging_every == 0:  take a pCLE frame: the pose now; its pixels and scores (render,
+                                   CR, image statistics) by the frame pipeline, in a worker process
+                                   with ``TrialOptions.frame_worker``; queued for its arrival tick
+                                   (tick + latency ticks)
+    deliver the frames whose arrival tick has come (collected from the pipeline and recorded;
+                                   the latest becomes the frame on screen)
     if tick % control_every == 0:  operator acts -> device -> sensors -> Observation
                                    -> framework.step -> velocity QP -> joint targets
     apply device torques/forces (MTM haptics, hand on MTM); world.step()
 
 Frames arrive ``imaging.latency_s`` after their acquisition (readout and processing): the
 controller, the operator and the dashboard see a frame only from its arrival tick on, with
-its acquisition time as ``frame_t_s``. ``frames.csv`` records every frame at its acquisition
-(the clearance and tip position when it was taken).
+its acquisition time as ``frame_t_s``. ``frames.csv`` records every frame with the clearance and
+tip position when it was taken (written when the frame is collected; the frames still in flight
+at the end are collected by :meth:`Trial.flush_frames`).
 
 The :class:`~pcle_cli.frameworks.base.Observation` holds only measurable quantities;
 the ground truth (clearance, contact, eye pose) goes to the recorder alone (DESIGN §2).

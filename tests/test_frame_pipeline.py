@@ -132,3 +132,14 @@ def test_where_the_worker_cannot_start_the_frames_are_made_at_once(monkeypatch: 
     assert got is not None and got.frame_sum == pytest.approx(16.0)
     assert pipe.worker is False and pipe._proc is None
     pipe.close()
+
+
+def test_a_pool_of_trial_processes_makes_its_frames_in_its_own_processes() -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from pcle_cli.trial import frame_pipeline
+
+    with ProcessPoolExecutor(max_workers=1, initializer=frame_pipeline.disable_frame_workers) as pool:
+        assert pool.submit(frame_pipeline.frame_worker_default).result() is False
+    # this process runs its trials one at a time: the worker where the machine allows it
+    assert frame_pipeline.frame_worker_default() is (frame_pipeline._worker_possible() and len(frame_pipeline._cpus()) >= 2)

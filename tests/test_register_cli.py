@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+
+from pcle_cli.errors import PcleInputError
 from cli_support import one_error_line
 from typer.testing import CliRunner
 
@@ -121,6 +123,25 @@ def test_unfinished_scan_is_refused_and_saves_no_prior(tmp_path: Path) -> None:
                                           "--json"))
     assert "did not finish its lap" in line and "task.duration_s=" in line, line
     assert not (tmp_path / "p.yaml").exists()
+
+
+def test_the_scan_runs_for_duration_or_task_duration_or_the_default(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--duration`` bounds the scan; without it ``--set task.duration_s``; without both, 600 s (not the trials' cap)."""
+    from pcle_cli.commands import register as register_cmd
+    from pcle_cli.trial import registration_scan
+
+    seen: list[float] = []
+
+    def fake(profile, *a, **k):  # type: ignore[no-untyped-def]
+        seen.append(profile.task.duration_s)
+        raise PcleInputError("stop here")
+
+    monkeypatch.setattr(registration_scan, "run_registration", fake)
+    for args in (("--duration", "3"), ("--set", "task.duration_s=7"), ("--duration", "5", "--set", "task.duration_s=7"), ()):
+        one_error_line(_invoke("register", *args, "--out", str(tmp_path / "p.yaml"), "--json"))
+    assert seen == [3.0, 7.0, 5.0, register_cmd.REGISTER_DURATION_S]
+    line = one_error_line(_invoke("register", "--duration", "0", "--out", str(tmp_path / "p.yaml"), "--json"))
+    assert "--duration" in line
 
 
 def test_unfinished_scan_error_carries_the_scan_time(tmp_path: Path) -> None:

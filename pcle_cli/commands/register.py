@@ -9,11 +9,19 @@ import typer
 from rich.table import Table
 
 from pcle_cli.atomic import check_output_file
-from pcle_cli.commands._common import JsonOpt, ProfileOpt, SetOpt, console, long_work, print_json, resolve_profile
+from pcle_cli.commands._common import (JsonOpt, ProfileOpt, SetOpt, console, finite, long_work, print_json,
+                                       resolve_profile)
 from pcle_cli.errors import PcleInputError
 from pcle_cli.plots import check_plot_path
+from pcle_cli.profile import parse_set_option
 
 MODEL_SUFFIXES = (".yaml", ".yml", ".json")
+#: The longest scan ``pcle register`` runs unless ``--duration`` or ``--set task.duration_s`` says
+#: otherwise [s] (assumption: a registration is one lap, not a timed trial, so the trials' 180 s
+#: cap does not bound it; the default profile's lap takes 210 s for seed 0, and the study's ten
+#: unfinished laps had covered 65-99 % in 180 s, i.e. laps of up to about 280 s: 600 s leaves twice
+#: that). The study's scans keep ``task.duration_s``, the protocol's cap.
+REGISTER_DURATION_S = 600.0
 
 
 def register(
@@ -24,6 +32,7 @@ def register(
     plot: Annotated[Path | None, typer.Option("--plot", help="Write the model figure (surface, scan path, samples) to this file (png, pdf, svg, ...).")] = None,
     framework: Annotated[str, typer.Option("--framework", "-f", help="Hybrid framework that does the scan.")] = "hybrid-teleop",
     seed: Annotated[int | None, typer.Option("--seed", help="Random seed; default from the profile.")] = None,
+    duration: Annotated[float | None, typer.Option("--duration", help="Longest scan in simulated seconds (>= 0.01); the lap usually closes sooner. Default: 600, or task.duration_s when --set gives it.", parser=finite(0.01))] = None,
     sets: SetOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
@@ -47,7 +56,9 @@ def register(
     spec = get_spec(framework)
     if spec.axial != "autofocus":
         raise PcleInputError(f"--framework {framework!r}: registration needs a hybrid framework (hybrid-teleop or hybrid-cooperative)")
-    prof = resolve_profile(profile, sets, seed=seed)
+    if duration is None and "task.duration_s" not in parse_set_option(sets or []):
+        duration = REGISTER_DURATION_S
+    prof = resolve_profile(profile, sets, seed=seed, **{"task.duration_s": duration})
     with long_work("registration scan", json_out=json_out) as progress:
         outcome = run_registration(prof, prof.seed, out, framework=framework, region_file=region_file,
                                    n_samples=samples, on_progress=progress.path)

@@ -395,6 +395,8 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
+    from pcle_cli.trial.frame_pipeline import disable_frame_workers
+
     by = {t.name: t for t in tasks}
     order = {t.name: i for i, t in enumerate(tasks)}
     rank = _graph_ranks(tasks, given)
@@ -413,7 +415,10 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
             heapq.heappush(ready, (_rank_key(rank, order, name), name))
 
     def new_pool() -> Any:
-        return _InlineExecutor() if workers == 1 else ProcessPoolExecutor(max_workers=workers)
+        if workers == 1:
+            return _InlineExecutor()
+        # no frame workers in the pool's processes: their siblings keep the CPUs busy
+        return ProcessPoolExecutor(max_workers=workers, initializer=disable_frame_workers)
 
     def settled(name: str) -> None:  # forget a need's result once every task that needs it has settled
         for n in by[name].needs:

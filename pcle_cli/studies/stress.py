@@ -108,13 +108,14 @@ def draw_trials(frameworks: tuple[str, ...], trials: int, seed: int, duration_s:
 
 def run_trial(spec: TrialSpec) -> dict[str, Any]:
     """Run one stress trial; returns its contacts, worst clearance and fault reports."""
+    from pcle_cli.trial.frame_pipeline import frame_worker_default
     from pcle_cli.trial.loop import Trial, TrialOptions
     from pcle_cli.profile import load_profile
 
     prof = load_profile("default", spec.overrides)
     trial = Trial(prof, TrialOptions(framework=spec.framework, seed=spec.seed, duration_s=spec.duration_s,
                                      start_clearance_um=spec.start_clearance_um, world_seed=spec.world_seed,
-                                     faults=spec.faults))
+                                     faults=spec.faults, frame_worker=frame_worker_default()))
     try:
         result = trial.run()
         faults = trial.fault_tracker.report()

@@ -159,9 +159,9 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
         if prior_text is not None:
             (Path(tmp) / "prior.yaml").write_text(prior_text, encoding="utf-8")
             prior = load_prior_file(Path(tmp) / "prior.yaml")
-        # no frame worker: the study's own processes keep the CPUs busy (and a Dask worker may not fork)
+        # a frame worker only when this process runs the study's jobs one at a time (frame_worker_default)
         out = run_one(prof, job.framework, job.seed, Path(tmp) / "run", prior=prior, axial_variant=job.axial_variant,
-                      figures=job.figures, frame_worker=False)
+                      figures=job.figures)
         files = read_tree(Path(out["run_dir"]))
     summary = json.loads(files["summary.json"].decode("utf-8"))
     record = {"label": job.label, "key": list(job.key), "framework": job.framework, "seed": job.seed,

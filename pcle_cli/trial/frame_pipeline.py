@@ -22,9 +22,10 @@ threads' many short Python steps made a simulated second 1.7x *slower* in wall t
 85 ms, 2.2x the CPU; ``sys.setswitchinterval`` from 5 ms to 50 us did not help).
 
 Worker or not is a property of the machine, not of the simulation, so it is not in the profile:
-``pcle run`` and ``pcle bench`` use it when the process may use two or more CPUs
-(:func:`frame_worker_default`); pools of trial processes (studies, stress) do not, since their
-processes already keep the CPUs busy.
+``pcle run``, ``pcle register``, ``pcle bench`` and studies run one job at a time (``--jobs 1``)
+use it when the process may use two or more CPUs (:func:`frame_worker_default`); the workers of
+a pool of trial processes (``--jobs N``, a Dask cluster, ``pcle stress``) do not, since their
+siblings already keep the CPUs busy.
 """
 
 from __future__ import annotations
@@ -83,13 +84,42 @@ def take_frame(imager: Any, inputs: tuple[Any, ...], t_s: float, injector: Any, 
     return TakenFrame(img, cr, frame_sum, flags, cp, mb)
 
 
-def frame_worker_default() -> bool:
-    """Whether a lone trial should make its frames in a worker process: on x86-64, with fork and two CPUs of ours.
+#: Whether this process may start frame workers; pools of trial processes switch it off in their
+#: workers (:func:`disable_frame_workers`), whose siblings already keep the CPUs busy.
+_workers_allowed = True
 
-    x86-64 because the worker and the loop hand frames over through shared memory without
-    locks, which relies on its ordering of stores (see :func:`_worker_main`).
+
+def disable_frame_workers() -> None:
+    """Make the frames in this process from now on (an initializer of a pool of trial processes)."""
+    global _workers_allowed
+    _workers_allowed = False
+
+
+def frame_worker_default() -> bool:
+    """Whether a trial here should make its frames in a worker process.
+
+    When this process runs its trials one at a time (not a worker of a pool: see
+    :func:`disable_frame_workers`; not a daemonic process, which may not fork), on x86-64, with
+    fork and two CPUs of its own. x86-64 because the worker and the loop hand frames over
+    through shared memory without locks, which relies on its ordering of stores (see
+    :func:`_worker_main`).
     """
-    return _worker_possible() and len(_cpus()) >= 2
+    return (_workers_allowed and not mp.current_process().daemon and not _in_dask_worker() and _worker_possible()
+            and len(_cpus()) >= 2)
+
+
+def _in_dask_worker() -> bool:
+    """Whether this code runs in a task of a Dask worker (one started without a nanny is not daemonic)."""
+    import sys
+
+    distributed = sys.modules.get("distributed")
+    if distributed is None:
+        return False
+    try:
+        distributed.get_worker()
+    except (ValueError, AttributeError):
+        return False
+    return True
 
 
 def _worker_possible() -> bool:

@@ -107,7 +107,10 @@ def run_registration(profile: Profile, seed: int, out: Path, *, framework: str =
                      region_file: str | None = None, n_samples: int | None = None,
                      on_progress: Callable[[float, float], None] | None = None) -> RegistrationOutcome:
     """Scan the region's perimeter once with Algorithm 1 and fit, save and return the prior."""
-    opts = TrialOptions(framework=framework, seed=seed, prior=None, axial_variant="optimizer", path_file=region_file)
+    from pcle_cli.trial.frame_pipeline import frame_worker_default
+
+    opts = TrialOptions(framework=framework, seed=seed, prior=None, axial_variant="optimizer", path_file=region_file,
+                        frame_worker=frame_worker_default())
     trial = Trial(profile, opts)
     if trial.framework.axial != "autofocus":
         trial.close()

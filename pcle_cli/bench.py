@@ -114,10 +114,15 @@ def machine_info() -> dict[str, object]:
                     break
     except OSError:
         pass
+    from pcle_cli.trial.frame_pipeline import frame_worker_default
+
     return {
         "cpu": cpu,
         "cores_n": os.cpu_count(),
         "opencv_threads_n": cv2.getNumThreads(),
+        "blas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
+        # trial_second makes its frames in a worker process when this is true (trial/frame_pipeline.py)
+        "frame_worker": frame_worker_default(),
         "python": platform.python_version(),
         "numpy": np.__version__,
         "opencv": cv2.__version__,

@@ -37,7 +37,6 @@ import os
 import platform
 import signal
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 

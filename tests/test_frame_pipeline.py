@@ -143,3 +143,41 @@ def test_a_pool_of_trial_processes_makes_its_frames_in_its_own_processes() -> No
         assert pool.submit(frame_pipeline.frame_worker_default).result() is False
     # this process runs its trials one at a time: the worker where the machine allows it
     assert frame_pipeline.frame_worker_default() is (frame_pipeline._worker_possible() and len(frame_pipeline._cpus()) >= 2)
+
+
+@needs_fork
+def test_the_worker_leaves_when_its_parent_dies_without_closing_it(tmp_path: Path) -> None:
+    """A loop killed mid-run (no close) leaves no frame worker behind: it sees its parent gone and exits."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "orphan.py"
+    script.write_text(
+        "import os, sys, numpy as np\n"
+        "sys.path.insert(0, sys.argv[1])\n"
+        "from test_frame_pipeline import _Breaks, _Passes, _Stats\n"
+        "from pcle_cli.trial.frame_pipeline import FramePipeline\n"
+        "pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=True, max_in_flight=2, max_frame_px=8)\n"
+        "assert pipe.submit((0.001, np.zeros(2), 0.0, np.zeros(2), 0.0), 0.0, quality=False).result() is not None\n"
+        "print(pipe._proc.pid, flush=True)\n"
+        "os._exit(0)\n", encoding="utf-8")
+    out = subprocess.run([sys.executable, str(script), str(Path(__file__).parent)], capture_output=True, text=True,
+                         timeout=120, check=True)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        try:  # gone but not yet reaped by init shows as a zombie
+            with open(f"/proc/{pid}/stat", encoding="utf-8") as fh:
+                if fh.read().split(")")[-1].split()[0] == "Z":
+                    return
+        except OSError:
+            return
+        time.sleep(0.05)
+    os.kill(pid, 9)
+    pytest.fail(f"frame worker {pid} still running 10 s after its parent died")

@@ -154,6 +154,7 @@ def test_the_worker_leaves_when_its_parent_dies_without_closing_it(tmp_path: Pat
     import time
 
     script = tmp_path / "orphan.py"
+    pid_file = tmp_path / "worker.pid"
     script.write_text(
         "import os, sys, numpy as np\n"
         "sys.path.insert(0, sys.argv[1])\n"
@@ -161,11 +162,13 @@ def test_the_worker_leaves_when_its_parent_dies_without_closing_it(tmp_path: Pat
         "from pcle_cli.trial.frame_pipeline import FramePipeline\n"
         "pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=True, max_in_flight=2, max_frame_px=8)\n"
         "assert pipe.submit((0.001, np.zeros(2), 0.0, np.zeros(2), 0.0), 0.0, quality=False).result() is not None\n"
-        "print(pipe._proc.pid, flush=True)\n"
+        "open(sys.argv[2], 'w').write(str(pipe._proc.pid))\n"
         "os._exit(0)\n", encoding="utf-8")
-    out = subprocess.run([sys.executable, str(script), str(Path(__file__).parent)], capture_output=True, text=True,
-                         timeout=120, check=True)
-    pid = int(out.stdout.split()[0])
+    # no pipes: the forked worker would hold them open, and run() would wait for it
+    subprocess.run([sys.executable, str(script), str(Path(__file__).parent), str(pid_file)],
+                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120,
+                   check=True)
+    pid = int(pid_file.read_text())
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
         try:

@@ -39,7 +39,7 @@ def run(
     bag: Annotated[Path | None, typer.Option("--bag", help="Record the run's topics as a ROS 1 bag (rosbags; ROS itself not needed).")] = None,
     sets: SetOpt = None,
     figures: Annotated[bool, typer.Option("--figures/--no-figures", help="Draw the run directory's figures (path, CR, clearance; about 1 s with matplotlib's import).")] = True,
-    frame_worker: Annotated[bool | None, typer.Option("--frame-worker/--no-frame-worker", help="Make each frame's pixels and scores in a worker process on a second CPU during its acquisition latency (the same run, sooner); default: when this process may use two CPUs.")] = None,
+    frame_worker: Annotated[bool | None, typer.Option("--frame-worker/--no-frame-worker", help="Make each frame's pixels and scores in a worker process on a second CPU during its acquisition latency (the same run, sooner); default: when this process may use two CPUs and the run lasts 5 simulated s or more.")] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Run one trial of FRAMEWORK on the simulated SHER, eye phantom and operator.

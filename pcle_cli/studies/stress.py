@@ -115,7 +115,7 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
     prof = load_profile("default", spec.overrides)
     trial = Trial(prof, TrialOptions(framework=spec.framework, seed=spec.seed, duration_s=spec.duration_s,
                                      start_clearance_um=spec.start_clearance_um, world_seed=spec.world_seed,
-                                     faults=spec.faults, frame_worker=frame_worker_default()))
+                                     faults=spec.faults, frame_worker=frame_worker_default(spec.duration_s)))
     try:
         result = trial.run()
         faults = trial.fault_tracker.report()

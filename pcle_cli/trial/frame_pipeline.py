@@ -94,15 +94,23 @@ def disable_frame_workers() -> None:
     _workers_allowed = False
 
 
-def frame_worker_default() -> bool:
-    """Whether a trial here should make its frames in a worker process.
+#: Shortest run that forks a frame worker [simulated s] (assumption, measured: the fork and the
+#: worker's start cost a 0.01 s run 75 ms of CPU, 1.39 against 1.31 s, and the worker saves about
+#: 20 ms of wall time per simulated second, so it pays after a few simulated seconds).
+FRAME_WORKER_MIN_S = 5.0
+
+
+def frame_worker_default(duration_s: float | None = None) -> bool:
+    """Whether a trial here (of ``duration_s`` simulated seconds, when known) should make its frames in a worker.
 
     When this process runs its trials one at a time (not a worker of a pool: see
     :func:`disable_frame_workers`; not a daemonic process, which may not fork), on x86-64, with
-    fork and two CPUs of its own. x86-64 because the worker and the loop hand frames over
-    through shared memory without locks, which relies on its ordering of stores (see
-    :func:`_worker_main`).
+    fork and two CPUs of its own, and the run lasts at least :data:`FRAME_WORKER_MIN_S`. x86-64
+    because the worker and the loop hand frames over through shared memory without locks, which
+    relies on its ordering of stores (see :func:`_worker_main`).
     """
+    if duration_s is not None and duration_s < FRAME_WORKER_MIN_S:
+        return False
     return (_workers_allowed and not mp.current_process().daemon and not _in_dask_worker() and _worker_possible()
             and len(_cpus()) >= 2)
 
@@ -151,6 +159,14 @@ class FrameJob:
 #: periods after it is taken, 1.7 ms of wall time at 20x real time; a sleep of 50 us wakes after
 #: about 0.1 ms with Linux's default timer slack).
 POLL_S = 50e-6
+#: Poll period once the worker has had nothing to do for :data:`IDLE_AFTER_S` [s] (assumption: a
+#: loop that slow, under 20x real time or paced to the wall clock, needs its frame 3 ms or more
+#: after it asks, so a 1 ms poll delays nothing that waits; polling every 50 us cost an idle
+#: worker about a fifth of a CPU).
+POLL_IDLE_S = 1e-3
+IDLE_AFTER_S = 2e-3
+#: How often an idle worker checks that its parent still lives [s] (assumption).
+PARENT_CHECK_S = 0.25
 #: How long the loop waits for a frame before it calls the worker wedged [s] (assumption).
 WAIT_LIMIT_S = 60.0
 
@@ -183,7 +199,8 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
 
     Requests and replies go through the shared block, so that neither side makes a system call
     per frame (a pipe's write, which wakes the other process, cost the loop about 60 us a frame
-    on this machine): the worker polls the request counter every :data:`POLL_S`. A reply is
+    on this machine): the worker polls the request counter every :data:`POLL_S`, or every
+    :data:`POLL_IDLE_S` once it has waited :data:`IDLE_AFTER_S` for work. A reply is
     written before the done counter that publishes it, and x86-64 keeps stores in order
     (:func:`frame_worker_default` offers the worker on x86-64 only). An exception goes over the
     pipe. The worker stops when told, or when its parent has gone.
@@ -192,16 +209,17 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     hdr, req, rep, img = _views(shared, slots_n, slot_floats)
     job = 0
-    idle = 0
-    sleep = time.sleep
+    sleep, clock = time.sleep, time.monotonic
+    idle_since = checked = clock()
     while not hdr[_H_STOP]:
         if job >= hdr[_H_SENT]:
-            idle += 1
-            if idle % 2048 == 0 and os.getppid() != parent_pid:
-                break
-            sleep(POLL_S)
+            now = clock()
+            if now - checked > PARENT_CHECK_S:
+                if os.getppid() != parent_pid:
+                    break
+                checked = now
+            sleep(POLL_S if now - idle_since < IDLE_AFTER_S else POLL_IDLE_S)
             continue
-        idle = 0
         k = job % slots_n
         distance, x, y, roll, vx, vy, t_s, quality = req[k].tolist()
         inputs = (distance, np.array([x, y]), roll, np.array([vx, vy]), t_s)
@@ -225,6 +243,7 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
                 conn.send(RuntimeError(f"frame worker: {exc!r}"))
         job += 1
         hdr[_H_DONE] = job  # publishes the reply written above
+        idle_since = clock()
     conn.close()
 
 

@@ -159,12 +159,14 @@ class FrameJob:
 #: periods after it is taken, 1.7 ms of wall time at 20x real time; a sleep of 50 us wakes after
 #: about 0.1 ms with Linux's default timer slack).
 POLL_S = 50e-6
-#: Poll period once the worker has had nothing to do for :data:`IDLE_AFTER_S` [s] (assumption: a
-#: loop that slow, under 20x real time or paced to the wall clock, needs its frame 3 ms or more
-#: after it asks, so a 1 ms poll delays nothing that waits; polling every 50 us cost an idle
-#: worker about a fifth of a CPU).
+#: Poll period once the worker has had nothing to do for :data:`IDLE_AFTER_S` [s], and that
+#: wait (assumption, measured: polling every 50 us, a worker with nothing to do used about a fifth
+#: of a CPU; but a back-off after 2 ms made a 20x loop wait for its frames, the waits slowed the
+#: loop, the longer gaps kept the worker backed off, and a simulated second took 56-92 ms
+#: against 35-44. At 50 ms no loop running at real time or faster, 16.7 ms a frame, backs it off:
+#: only a paused or finished loop does).
 POLL_IDLE_S = 1e-3
-IDLE_AFTER_S = 2e-3
+IDLE_AFTER_S = 0.05
 #: How often an idle worker checks that its parent still lives [s] (assumption).
 PARENT_CHECK_S = 0.25
 #: How long the loop waits for a frame before it calls the worker wedged [s] (assumption).
@@ -199,8 +201,8 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
 
     Requests and replies go through the shared block, so that neither side makes a system call
     per frame (a pipe's write, which wakes the other process, cost the loop about 60 us a frame
-    on this machine): the worker polls the request counter every :data:`POLL_S`, or every
-    :data:`POLL_IDLE_S` once it has waited :data:`IDLE_AFTER_S` for work. A reply is
+    on this machine): the worker polls the request counter every :data:`POLL_S` (every
+    :data:`POLL_IDLE_S` once it has waited :data:`IDLE_AFTER_S` for work, as a paused loop makes it). A reply is
     written before the done counter that publishes it, and x86-64 keeps stores in order
     (:func:`frame_worker_default` offers the worker on x86-64 only). An exception goes over the
     pipe. The worker stops when told, or when its parent has gone.

@@ -34,15 +34,18 @@ def run_one(profile: Profile, framework: str, seed: int, run_dir: Path, *, prior
     """Run one trial, write its run directory (with its figures when ``figures``) and return the run summary for the CLI.
 
     ``frame_worker``: make the frames in a worker process (:mod:`pcle_cli.trial.frame_pipeline`;
-    the same run either way); ``None`` chooses it when the process may use two CPUs and the run
-    lasts a few simulated seconds (:func:`~pcle_cli.trial.frame_pipeline.frame_worker_default`).
+    the same run either way); ``None`` chooses it when the process may use two CPUs, the run
+    lasts a few simulated seconds (:func:`~pcle_cli.trial.frame_pipeline.frame_worker_default`)
+    and it is not paced to the wall clock (``realtime``).
     """
     from pcle_cli.trial.frame_pipeline import frame_worker_default
 
     opts = TrialOptions(framework=framework, seed=seed, prior=prior, axial_variant=axial_variant,
                         duration_s=duration_s, start_clearance_um=start_clearance_um, path_file=path_file,
                         realtime=realtime, extra_meta=prior_meta(prior),
-                        frame_worker=(frame_worker_default(duration_s if duration_s is not None else profile.task.duration_s)
+                        # paced to the wall clock, a loop has time to spare: no worker polling beside it
+                        frame_worker=(not realtime and frame_worker_default(duration_s if duration_s is not None
+                                                                            else profile.task.duration_s)
                                       if frame_worker is None else frame_worker))
     if realtime:  # no first-use compile inside the real-time loop
         from pcle_cli.trial.warmup import warm_kernels

@@ -105,9 +105,9 @@ def frame_worker_default(duration_s: float | None = None) -> bool:
 
     When this process runs its trials one at a time (not a worker of a pool: see
     :func:`disable_frame_workers`; not a daemonic process, which may not fork), on x86-64, with
-    fork and two CPUs of its own, and the run lasts at least :data:`FRAME_WORKER_MIN_S`. x86-64
-    because the worker and the loop hand frames over through shared memory without locks, which
-    relies on its ordering of stores (see :func:`_worker_main`).
+    fork and two CPUs of its own, on Linux, and the run lasts at least :data:`FRAME_WORKER_MIN_S`.
+    x86-64 because the worker and the loop hand frames over through shared memory without locks,
+    which relies on its ordering of stores (see :func:`_worker_main`).
     """
     if duration_s is not None and duration_s < FRAME_WORKER_MIN_S:
         return False
@@ -130,7 +130,9 @@ def _in_dask_worker() -> bool:
 
 
 def _worker_possible() -> bool:
-    return platform.machine().lower() in ("x86_64", "amd64") and "fork" in mp.get_all_start_methods()
+    """Linux on x86-64 (fork is unsafe on macOS with its system frameworks loaded; the hand-over needs x86's store order)."""
+    return (platform.system() == "Linux" and platform.machine().lower() in ("x86_64", "amd64")
+            and "fork" in mp.get_all_start_methods())
 
 
 def _cpus() -> set[int]:

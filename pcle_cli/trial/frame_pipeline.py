@@ -211,6 +211,11 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
     """
     parent_end.close()  # the fork copied the parent's end
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    import cv2
+
+    # OpenCV's thread pool does not survive a fork (a child would wait for workers that do not
+    # exist); one thread is also what pcle runs OpenCV on (focus/metrics.py), so the frames match.
+    cv2.setNumThreads(1)
     hdr, req, rep, img = _views(shared, slots_n, slot_floats)
     job = 0
     sleep, clock = time.sleep, time.monotonic

@@ -184,3 +184,18 @@ def test_the_worker_leaves_when_its_parent_dies_without_closing_it(tmp_path: Pat
         time.sleep(0.05)
     os.kill(pid, 9)
     pytest.fail(f"frame worker {pid} still running 10 s after its parent died")
+
+
+def test_no_worker_is_forked_while_opencv_runs_on_several_threads() -> None:
+    """OpenCV's thread pool does not survive a fork: with it on, the frames are made here."""
+    import cv2
+
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=True, max_in_flight=2, max_frame_px=8)
+        got = pipe.submit((0.001, np.zeros(2), 0.0, np.zeros(2), 0.0), 0.0, quality=False).result()
+        assert got is not None and pipe.worker is False and pipe._proc is None
+        pipe.close()
+    finally:
+        cv2.setNumThreads(previous)

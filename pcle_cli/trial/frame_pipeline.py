@@ -211,11 +211,6 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
     """
     parent_end.close()  # the fork copied the parent's end
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    import cv2
-
-    # OpenCV's thread pool does not survive a fork (a child would wait for workers that do not
-    # exist); one thread is also what pcle runs OpenCV on (focus/metrics.py), so the frames match.
-    cv2.setNumThreads(1)
     hdr, req, rep, img = _views(shared, slots_n, slot_floats)
     job = 0
     sleep, clock = time.sleep, time.monotonic
@@ -303,7 +298,18 @@ class FramePipeline:
         return FrameJob(self, job)
 
     def _start(self) -> None:
-        """Fork the worker; where that fails (a daemonic process may not have children) make the frames at once."""
+        """Fork the worker; where that fails (a daemonic process may not have children) make the frames at once.
+
+        Not while OpenCV runs on more than one thread (``pcle bench --threads N``): its thread pool
+        does not survive a fork, and a worker's first OpenCV call waited forever for pool threads
+        that were not copied (measured: ``trial_second`` hung until :data:`WAIT_LIMIT_S`). pcle
+        runs OpenCV on one thread (``focus/metrics.py``), in the loop and in the worker alike.
+        """
+        import cv2
+
+        if cv2.getNumThreads() != 1:
+            self.worker = False
+            return
         ctx = mp.get_context("fork")
         self._shared = mmap.mmap(-1, _block_bytes(self._slots_n, self._slot_floats))  # anonymous, shared across the fork
         self._hdr, self._req, self._rep, self._img = _views(self._shared, self._slots_n, self._slot_floats)

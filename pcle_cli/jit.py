@@ -3,10 +3,12 @@
 Every kernel of the control tick, the physics step and the frame path is declared with
 :func:`kernel`, so that all of them share one set of choices:
 
-- ``cache=True``: the machine code is kept next to the module (``__pycache__``; numba falls
-  back to its user cache when that folder is read-only), so only the first run on a machine
-  compiles. A warm start costs about 0.3 s to import numba and 0.3 s to set up its code
-  generator, then about 2 ms per kernel (measured on this project's 2-core machine).
+- ``cache=True``: the machine code is kept in pcle's cache folder
+  (:func:`pcle_cli.cache_dir.cache_root`), under ``numba/<tag>`` with ``<tag>`` a hash of the
+  sources of every module in :data:`KERNEL_MODULES` (:func:`kernel_sources_tag`), so only the
+  first run on a machine compiles. A warm start costs about 0.3 s to import numba and 0.3 s to
+  set up its code generator, then about 2 ms per kernel (measured on this project's 2-core
+  machine).
 - ``fastmath=False``: IEEE arithmetic in the order written, no reassociation and no fused
   multiply-adds, so a kernel gives the same bits on every machine with the same libm; runs
   stay byte-for-byte reproducible (DESIGN §8).
@@ -16,8 +18,13 @@ Every kernel of the control tick, the physics step and the frame path is declare
 
 Rules the kernels follow:
 
-- A kernel calls only kernels of its own module: numba's cache is keyed by the module's own
-  source, so a change in another module's kernel would not invalidate a cached caller.
+- A kernel may call the kernels of other modules. numba keys a cached function by its own
+  module's source alone, so a caller's machine code would outlive a change in a kernel it
+  calls in another module; the folder keyed by the sources of all kernel modules makes any
+  change to any of them a new folder (every kernel compiles again once). Before, the rule was
+  "own module only", and ``frameworks/compose_kernels.py`` held line-for-line copies of four
+  kernels. ``NUMBA_CACHE_DIR``, when set, is the parent of that folder instead; with
+  ``PCLE_CACHE_DIR=off`` numba keeps its own ``__pycache__`` (and the old caveat applies).
 - Few, large kernels over state arrays fixed at setup, with few arguments: inside the loop a
   kernel call costs about 8 us instead of about 1 us in a warm benchmark, because the render
   and the physics evict the caches between ticks (measured in issue 15's fourth round).
@@ -29,10 +36,57 @@ Rules the kernels follow:
 
 from __future__ import annotations
 
+import hashlib
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
-import numba
+from pcle_cli.cache_dir import cache_root
+
+#: Every module that declares kernels (``tests/test_kernels_framework.py`` checks the list against
+#: the sources); their sources together key the cache folder.
+KERNEL_MODULES: tuple[str, ...] = (
+    "control.admittance", "control.hybrid", "control.qp_kernels", "control.safety_kernels", "control.teleop",
+    "focus.cr", "focus.metrics", "focus.step_judge", "frameworks.compose_kernels",
+    "operator.model", "operator.path", "operator.perception", "operator.tremor", "operator.vision",
+    "sim.mtm_kernels", "sim.output_grid", "sim.robot_kernels", "sim.tissue_kernels", "trial.devices_kernels",
+    "jit",
+)
+
+
+def kernel_sources_tag(root: Path | None = None) -> str:
+    """A hash of the sources of :data:`KERNEL_MODULES` under the package folder ``root`` (nothing imported)."""
+    root = Path(__file__).resolve().parent if root is None else Path(root)
+    digest = hashlib.sha256()
+    for name in KERNEL_MODULES:
+        path = root.joinpath(*name.split(".")).with_suffix(".py")
+        digest.update(name.encode("utf-8") + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def _set_cache_folder() -> None:
+    """Point numba's cache at ``<cache root or $NUMBA_CACHE_DIR>/numba/<tag>`` before any kernel is declared.
+
+    Through the environment, because numba re-reads its configuration from it before each
+    compilation (and pool processes inherit it).
+    """
+    parent = os.environ.get("PCLE_NUMBA_PARENT") or os.environ.get("NUMBA_CACHE_DIR")
+    if not parent:
+        root = cache_root()
+        if root is None:
+            return
+        parent = str(root / "numba")
+    os.environ["PCLE_NUMBA_PARENT"] = parent  # a child process keeps the parent, not the tagged folder
+    os.environ["NUMBA_CACHE_DIR"] = str(Path(parent) / kernel_sources_tag())
+
+
+_set_cache_folder()
+
+import numba  # noqa: E402  (after the cache folder is set)
+import numba.core.config  # noqa: E402
+
+numba.core.config.reload_config()  # numba imported earlier (by the user): take the folder now
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from collections import deque
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -150,19 +152,38 @@ def test_float_clip_and_sign_equal_numpy() -> None:
         assert (got == want and np.signbit(got) == np.signbit(want)) or (np.isnan(got) and np.isnan(want))
 
 
-def test_compose_kernels_copies_are_their_originals_line_for_line() -> None:
-    """The fused ticks' building blocks (copies: a kernel calls only its own module's kernels) equal the originals."""
-    import inspect
-
+def test_the_fused_ticks_call_the_kernels_of_the_classes() -> None:
+    """No copies: the fused ticks' building blocks are the kernels next to teleop, admittance, hybrid, step gate."""
     from pcle_cli.control import admittance, hybrid, teleop
     from pcle_cli.focus import step_judge
     from pcle_cli.frameworks import compose_kernels
 
     for module, name in ((teleop, "_teleop_twist_kernel"), (admittance, "_admittance"), (hybrid, "_hybrid_twist"),
                          (step_judge, "_record_pose")):
-        copy, original = getattr(compose_kernels, name), getattr(module, name)
-        copy, original = getattr(copy, "py_func", copy), getattr(original, "py_func", original)  # NUMBA_DISABLE_JIT
-        assert inspect.getsource(copy) == inspect.getsource(original), f"{module.__name__}.{name} changed: copy it"
+        assert getattr(compose_kernels, name) is getattr(module, name), name
+
+
+def test_every_kernel_module_keys_the_cache_folder(tmp_path: Path) -> None:
+    """KERNEL_MODULES lists exactly the modules that declare kernels, and a change to any of them is a new folder."""
+    import os
+    import re
+    import shutil
+
+    from pcle_cli import jit
+
+    package = Path(jit.__file__).resolve().parent
+    declaring = {".".join(f.relative_to(package).with_suffix("").parts) for f in package.rglob("*.py")
+                 if re.search(r"^@kernel\b", f.read_text(encoding="utf-8"), re.M)}
+    assert declaring | {"jit"} == set(jit.KERNEL_MODULES)
+    assert os.environ["NUMBA_CACHE_DIR"].endswith(jit.kernel_sources_tag())
+    for name in jit.KERNEL_MODULES:
+        dst = tmp_path.joinpath(*name.split(".")).with_suffix(".py")
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(package.joinpath(*name.split(".")).with_suffix(".py"), dst)
+    assert jit.kernel_sources_tag(tmp_path) == jit.kernel_sources_tag()
+    changed = tmp_path / "control" / "hybrid.py"
+    changed.write_text(changed.read_text(encoding="utf-8") + "\n", encoding="utf-8")
+    assert jit.kernel_sources_tag(tmp_path) != jit.kernel_sources_tag()
 
 
 def test_region_point_test_on_floats_equals_the_vectorised_one() -> None:

@@ -1,8 +1,8 @@
 """Arrays cached on disk under the user's cache directory (drawn textures), shared by processes.
 
-Where: ``$PCLE_CACHE_DIR`` when set, else ``platformdirs.user_cache_dir("pcle")`` (on Linux
-``$XDG_CACHE_HOME/pcle``, by default ``~/.cache/pcle``). ``PCLE_CACHE_DIR=off`` (or ``0``,
-``none``) turns the cache off: every process draws its own.
+Where: :func:`pcle_cli.cache_dir.cache_root` (``$PCLE_CACHE_DIR`` when set, else the user's cache
+directory, ``~/.cache/pcle`` on Linux). ``PCLE_CACHE_DIR=off`` (or ``0``, ``none``) turns the
+cache off: every process draws its own.
 
 How: one raw ``.npy`` file per entry, named by a SHA-256 key of what the array depends on (a
 version tag, the seed and every parameter). A writer saves into a temporary file in the same
@@ -29,21 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from pcle_cli.cache_dir import cache_root
+
 #: Default bound on the cache folder's size, MB (assumption: a study of 14 participants uses 14 textures).
 DEFAULT_MAX_MB = 4096
-_OFF = {"off", "0", "none", "false", "no"}
-
-
-def cache_root() -> Path | None:
-    """The cache folder, or ``None`` when caching is turned off (``PCLE_CACHE_DIR=off``)."""
-    env = os.environ.get("PCLE_CACHE_DIR")
-    if env is not None:
-        if env.strip().lower() in _OFF:
-            return None
-        return Path(env).expanduser()
-    from platformdirs import user_cache_dir
-
-    return Path(user_cache_dir("pcle", appauthor=False))
 
 
 def cache_key(**parts: Any) -> str:

@@ -50,6 +50,35 @@ def _arr(v: ArrayLike, shape: tuple[int, ...]) -> Array:
 
 
 @kernel
+def _rotation_error(R_sher: Array, R_inv: Array, R_mtm: Array,
+                    E: Array) -> tuple[bool, float, float, float]:  # pragma: no cover - compiled
+    """``R_err = (R_SHER^T R^-1) R_MTM`` into ``E`` (9,) and its rotation vector by the closed form.
+
+    The products in the order written in the Python form. Returns ``(outside, w0, w1, w2)``:
+    ``outside`` when ``R_err`` is outside the closed form's range (near pi, or not a rotation);
+    the vector is then not computed (zeros).
+    """
+    A = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = R_sher[0, i] * R_inv[0, j] + R_sher[1, i] * R_inv[1, j] + R_sher[2, i] * R_inv[2, j]
+    for i in range(3):
+        for j in range(3):
+            E[3 * i + j] = A[i, 0] * R_mtm[0, j] + A[i, 1] * R_mtm[1, j] + A[i, 2] * R_mtm[2, j]
+    c = 0.5 * (E[0] + E[4] + E[8] - 1.0)
+    if not (-0.99 < c <= 1.0 + 1e-12):
+        return True, 0.0, 0.0, 0.0
+    w0 = 0.5 * (E[7] - E[5])
+    w1 = 0.5 * (E[2] - E[6])
+    w2 = 0.5 * (E[3] - E[1])
+    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if s >= 1e-12:
+        f = math.atan2(s, min(c, 1.0)) / s
+        w0, w1, w2 = w0 * f, w1 * f, w2 * f
+    return False, w0, w1, w2
+
+
+@kernel
 def _tracking_error_kernel(p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Array, p_mtm0: Array, p_sher0: Array,
                            R_inv: Array, beta: float, tool: bool, out: Array) -> int:  # pragma: no cover - compiled
     """:meth:`TeleopMapping.tracking_error` (not clutched) into ``out``: ``[eps (3,), theta (3,), R_err (9,)]``.
@@ -61,24 +90,9 @@ def _tracking_error_kernel(p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Ar
     d0, d1, d2 = p_mtm[0] - p_mtm0[0], p_mtm[1] - p_mtm0[1], p_mtm[2] - p_mtm0[2]
     for i in range(3):
         out[i] = beta * (R_inv[i, 0] * d0 + R_inv[i, 1] * d1 + R_inv[i, 2] * d2) - (p_sher[i] - p_sher0[i])
-    # R_err = (R_SHER^T R^-1) R_MTM, the product in the order written in the Python form
-    A = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            A[i, j] = R_sher[0, i] * R_inv[0, j] + R_sher[1, i] * R_inv[1, j] + R_sher[2, i] * R_inv[2, j]
-    for i in range(3):
-        for j in range(3):
-            out[6 + 3 * i + j] = A[i, 0] * R_mtm[0, j] + A[i, 1] * R_mtm[1, j] + A[i, 2] * R_mtm[2, j]
-    c = 0.5 * (out[6] + out[10] + out[14] - 1.0)
-    if not (-0.99 < c <= 1.0 + 1e-12):
+    bad, w0, w1, w2 = _rotation_error(R_sher, R_inv, R_mtm, out[6:15])
+    if bad:
         return 1
-    w0 = 0.5 * (out[13] - out[11])
-    w1 = 0.5 * (out[8] - out[12])
-    w2 = 0.5 * (out[9] - out[7])
-    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    if s >= 1e-12:
-        f = math.atan2(s, min(c, 1.0)) / s
-        w0, w1, w2 = w0 * f, w1 * f, w2 * f
     if tool:
         out[3], out[4], out[5] = w0, w1, w2
     else:
@@ -126,24 +140,9 @@ def _teleop_twist_kernel(p_mtm: Array, R_mtm: Array, p_sher: Array, R_sher: Arra
         out[4] = 0.0
         out[5] = 0.0
         return 0
-    A = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            A[i, j] = R_sher[0, i] * params[6 + j] + R_sher[1, i] * params[9 + j] + R_sher[2, i] * params[12 + j]
-    E = np.empty(9)
-    for i in range(3):
-        for j in range(3):
-            E[3 * i + j] = A[i, 0] * R_mtm[0, j] + A[i, 1] * R_mtm[1, j] + A[i, 2] * R_mtm[2, j]
-    c = 0.5 * (E[0] + E[4] + E[8] - 1.0)
-    if not (-0.99 < c <= 1.0 + 1e-12):
+    bad, w0, w1, w2 = _rotation_error(R_sher, params[6:15].reshape((3, 3)), R_mtm, np.empty(9))
+    if bad:
         return 1
-    w0 = 0.5 * (E[7] - E[5])
-    w1 = 0.5 * (E[2] - E[6])
-    w2 = 0.5 * (E[3] - E[1])
-    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    if s >= 1e-12:
-        f = math.atan2(s, min(c, 1.0)) / s
-        w0, w1, w2 = w0 * f, w1 * f, w2 * f
     for i in range(3):
         out[3 + i] = (R_sher[i, 0] * w0 + R_sher[i, 1] * w1 + R_sher[i, 2] * w2) / dt_s
     return 0

@@ -320,8 +320,8 @@ def _binned_windowed_contrast(img: np.ndarray, top: int, left: int, win_y: np.nd
 
     Pixel (i, j) of the binned image is ``0.25 * (((a + b) + c) + d)`` of the four float64
     values ``img[2i, 2j]``, ``img[2i+1, 2j]``, ``img[2i, 2j+1]``, ``img[2i+1, 2j+1]``, the sum
-    of the numpy binning in its order; the crop, its mean and the window as in
-    :func:`_windowed_contrast` (the same partial sums): the same bits.
+    of the numpy binning in its order, written into ``out``; then :func:`_windowed_contrast` of
+    ``out`` in place (the same partial sums and window): the same bits.
     """
     h, w = out.shape
     for i in range(h):
@@ -331,24 +331,7 @@ def _binned_windowed_contrast(img: np.ndarray, top: int, left: int, win_y: np.nd
         for j in range(w):
             k = 2 * (left + j)
             o[j] = 0.25 * (((np.float64(r0[k]) + np.float64(r1[k])) + np.float64(r0[k + 1])) + np.float64(r1[k + 1]))
-    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
-    w4 = w - w % 4
-    for i in range(h):
-        row = out[i]
-        for j in range(0, w4, 4):
-            s0 += row[j]
-            s1 += row[j + 1]
-            s2 += row[j + 2]
-            s3 += row[j + 3]
-        for j in range(w4, w):
-            s0 += row[j]
-    mean = ((s0 + s1) + (s2 + s3)) / (h * w)
-    scale = max(mean, LUMINANCE_FLOOR)
-    for i in range(h):
-        wy = win_y[i]
-        o = out[i]
-        for j in range(w):
-            o[j] = (o[j] - mean) / scale * (wy * win_x[j])
+    _windowed_contrast(out, 0, 0, win_y, win_x, out)  # in place: each pixel is read before it is written
 
 
 @kernel

@@ -444,12 +444,7 @@ class SafetyMonitor:
         except (TypeError, ValueError):  # scalars of unusual types (complex, None, ...): the Python path
             return self._pre_step_python(obs, q_commanded)
         if flags & _sk.NONFINITE:
-            pending.add("nonfinite-input")
-            self._rejected = True
-            bad = [f.name for f in dataclasses.fields(obs) if _has_nonfinite(getattr(obs, f.name))]
-            if "nonfinite-input" not in self.causes:
-                self._event(t, "input_rejected", fields=bad)
-            return None
+            return self._reject_nonfinite(t, obs)
         self._accepted_obs = obs
         if self._lateral_code == 0:  # hand
             return obs
@@ -470,6 +465,15 @@ class SafetyMonitor:
         if jump:
             pending.add("mtm-jump")
         return self._pre_step_rest(t, obs, frame_sum, timeout, jump)
+
+    def _reject_nonfinite(self, t: float, obs: Observation) -> None:
+        """Reject this tick's inputs for a non-finite value (the event names the fields, once per episode)."""
+        self._pending.add("nonfinite-input")
+        self._rejected = True
+        bad = [f.name for f in dataclasses.fields(obs) if _has_nonfinite(getattr(obs, f.name))]
+        if "nonfinite-input" not in self.causes:
+            self._event(t, "input_rejected", fields=bad)
+        return None
 
     def _new_frame_sum(self, frame: np.ndarray, index: int) -> float:
         """The sum of a frame seen for the first time (from :meth:`frame_acquired` when it was given)."""
@@ -493,12 +497,7 @@ class SafetyMonitor:
             frame_sum = self._new_frame_sum(obs.frame, obs.frame_index)
         if not _finite(obs.t_s, obs.q, obs.qd, obs.tip_p, obs.tip_R, obs.wrench_ee, obs.wrench_t_s, obs.mtm_p,
                        obs.mtm_R, obs.mtm_v, obs.mtm_t_s, obs.frame_t_s, obs.frame_cr, frame_sum, obs.tip_force_n):
-            self._pending.add("nonfinite-input")
-            self._rejected = True
-            bad = [f.name for f in dataclasses.fields(obs) if _has_nonfinite(getattr(obs, f.name))]
-            if "nonfinite-input" not in self.causes:
-                self._event(t, "input_rejected", fields=bad)
-            return None
+            return self._reject_nonfinite(t, obs)
         self._accepted_obs = obs
         if self.lateral == "hand":
             return obs

@@ -252,13 +252,23 @@ def _worker_main(imager: Any, injector: Any, monitor: Any, shared: mmap.mmap, sl
 
 
 class FramePipeline:
-    """Makes frames with :func:`take_frame`, in order: in a forked worker process, or at once (``worker=False``).
+    """Makes frames with :func:`take_frame`, in order: in a forked worker process, or in this one (``worker=False``).
 
     ``imager``, ``injector`` and ``monitor`` are the arguments of :func:`take_frame`; the worker
     is forked at the first :meth:`submit` (so after every frame rendered before the loop) and
     uses its inherited copies. ``max_in_flight`` bounds the frames submitted and not yet
     collected (the latency in frames, plus one); the shared ring has two slots more. Where the
-    worker cannot run (not x86-64, or no fork) the frames are made at once whatever ``worker`` says.
+    worker cannot run (not x86-64, or no fork) the frames are made in this process whatever
+    ``worker`` says.
+
+    In this process the frames are made in batches: when a frame's result is first asked for
+    (at its arrival), every frame submitted until then is made, one after another, in
+    submission order. With two frame periods of latency that is three frames at a time, made
+    while the renderer's buffers, the texture's rows and the kernels' code are still in the
+    caches (measured: about a tenth less CPU for the frames than one frame per acquisition
+    tick, hybrid teleop, 20 s, three pairs). The order of the frames is the order they were taken in,
+    so the imager's noise stream and its at-rest reuse see the same sequence and a run is the same
+    bytes either way. A frame that fails raises when its result is asked for, as from the worker.
     """
 
     def __init__(self, imager: Any, injector: Any, monitor: Any, worker: bool, max_in_flight: int = 4,
@@ -272,6 +282,8 @@ class FramePipeline:
         self._got = 0
         self._replies: dict[int, TakenFrame | None | BaseException] = {}
         self._dropped: set[int] = set()
+        #: Frames submitted and not yet made in this process (no worker): (job, inputs, t_s, quality).
+        self._pending: list[tuple[int, tuple[Any, ...], float, bool]] = []
 
     def submit(self, inputs: tuple[Any, ...], t_s: float, quality: bool, keep: bool = True) -> FrameJob:
         """Start the frame of ``inputs`` (:meth:`World.frame_inputs`) taken at ``t_s``.
@@ -279,8 +291,12 @@ class FramePipeline:
         ``keep=False``: the frame is made (the imager's frame count moves on) and dropped unread.
         """
         if not self.worker:
-            imager, injector, monitor = self._args
-            return FrameJob(None, -1, take_frame(imager, inputs, t_s, injector, monitor, quality))
+            job = self._sent
+            self._sent = job + 1
+            self._pending.append((job, inputs, t_s, quality))
+            if not keep:
+                self._dropped.add(job)
+            return FrameJob(self, job)
         if self._proc is None:
             self._start()
             if not self.worker:
@@ -366,7 +382,25 @@ class FramePipeline:
             return
         self._replies[job] = got
 
+    def _make_pending(self) -> None:
+        """Make every frame submitted and not yet made, in submission order (no worker)."""
+        imager, injector, monitor = self._args
+        pending, self._pending = self._pending, []
+        for job, inputs, t_s, quality in pending:
+            try:
+                got: TakenFrame | None | BaseException = take_frame(imager, inputs, t_s, injector, monitor, quality)
+            except Exception as exc:  # raised when this frame's result is asked for, as from the worker
+                got = exc
+            if job in self._dropped:
+                self._dropped.discard(job)
+            else:
+                self._replies[job] = got
+        self._got = self._sent
+
     def _result(self, job: int) -> TakenFrame | None:
+        if not self.worker:
+            if job not in self._replies:
+                self._make_pending()
         while self._got <= job:
             self._receive()
         got = self._replies.pop(job)

@@ -55,11 +55,29 @@ def test_agrees_with_oracle_on_any_uint8(img: np.ndarray) -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(arrays(np.float64, st.tuples(st.integers(2, 30), st.integers(2, 30)),
-              elements=st.floats(-1e3, 1e3, allow_nan=False)))
+              elements=st.floats(-1e3, 1e3, allow_nan=False, allow_subnormal=False)))
 def test_in_unit_interval_and_finite(img: np.ndarray) -> None:
     q = cr(img)
     assert 0.0 <= q <= 1.0
     assert q == pytest.approx(cr_oracle(img), abs=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(2, 30), st.integers(2, 30)),
+              elements=st.floats(-1e3, 1e3, allow_nan=False)),
+       st.integers(-1070, -1030))
+def test_scale_free_down_to_subnormal_values(img: np.ndarray, exp: int) -> None:
+    """CR of an image scaled into float64's subnormal range is CR of the image (a power of two is
+    exact until it underflows; the oracle's own 1/9 underflows there, so it is compared at scale)."""
+    tiny = np.ldexp(img, exp)
+    if not np.any(tiny):
+        return
+    assert cr(tiny) == pytest.approx(cr_oracle(np.ldexp(tiny, -exp)), abs=1e-6)
+
+
+def test_one_subnormal_pixel() -> None:
+    """The property test's case: the 9-tap average moves by a ninth of the step, so q = 8/9."""
+    assert cr(np.array([[5e-324, 0.0], [0.0, 0.0]])) == pytest.approx(8.0 / 9.0, abs=1e-12)
 
 
 def test_falls_monotonically_with_gaussian_blur() -> None:

@@ -21,7 +21,11 @@ Precision: uint8 and uint16 images are differenced in their own dtype, exactly (
 integer arithmetic, sums exact in float64); float32 and float64 images are differenced, scaled by 9 and compared
 in their own precision (float32 differences round at a relative 6e-8) and summed in float64;
 other dtypes are converted to float64. The result agrees with the straightforward float64
-version (tests/test_cr.py) within 1e-6.
+version (tests/test_cr.py) within 1e-6. A float image whose differences sum to less than
+:data:`TINY_SUM` (values near float64's subnormal range, 1e-308 and below) is first scaled by a
+power of two, which is exact and leaves CR unchanged: otherwise the 1/9 of the moving average
+underflows to zero (a 2 x 2 image holding one 5e-324 pixel scored 1.0 instead of 8/9; found by
+the property test).
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ from pcle_cli.jit import kernel
 
 #: Length of the averaging low-pass filter (paper §II, Crete et al. 2007).
 LOWPASS_TAPS_N = 9
+#: Below this sum of neighbour differences a float image is rescaled by a power of two first
+#: (assumption: far above float64's subnormal range, 2.2e-308, and far below any real image's sums).
+TINY_SUM = 2.0**-900
 
 
 def _prepare(image: np.ndarray) -> np.ndarray:
@@ -142,6 +149,13 @@ def _axis_sums_opencv(f: np.ndarray, axis: int) -> tuple[float, float]:
     return s_f, s_min
 
 
+def _rescaled(f: np.ndarray) -> np.ndarray:
+    """``f`` times the power of two that brings its largest magnitude near 1 (exact: CR is scale-free)."""
+    peak = float(np.max(np.abs(f)))
+    _, exp = math.frexp(peak)
+    return np.ldexp(f.astype(np.float64), -exp)
+
+
 def cr(image: np.ndarray) -> float:
     """Return the CR quality q = 1 - max(blur_x, blur_y) of a 2-D image, in [0, 1].
 
@@ -162,6 +176,9 @@ def cr(image: np.ndarray) -> float:
     if f.shape[0] < 2 or f.shape[1] < 2:
         return 0.0
     sf0, sm0, sf1, sm1 = _sums(f)
+    if f.dtype.kind == "f" and (0.0 < sf0 < TINY_SUM or 0.0 < sf1 < TINY_SUM):
+        f = _rescaled(f)
+        sf0, sm0, sf1, sm1 = _sums(f)
     blurs = []
     for s_f, s_min in ((sf0, sm0), (sf1, sm1)):
         if not (math.isfinite(s_f) and math.isfinite(s_min)):

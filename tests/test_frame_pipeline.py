@@ -98,11 +98,50 @@ def test_an_error_in_the_worker_is_raised_for_its_frame_and_close_stops_it() -> 
     assert proc is not None and not proc.is_alive()
 
 
-def test_without_the_worker_frames_are_made_at_once() -> None:
+class _Counts:
+    """An imager that numbers its frames (pixel value = its render count)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def render(self, *inputs: object) -> np.ndarray:
+        self.n += 1
+        return np.full((4, 4), float(self.n), np.float32)
+
+
+def test_without_the_worker_frames_are_made_in_batches_in_order() -> None:
+    imager = _Counts()
+    pipe = FramePipeline(imager, _Passes(), _Stats(), worker=False, max_in_flight=4)
+    inputs = (0.001, np.zeros(2), 0.0, np.zeros(2), 0.0)
+    jobs = [pipe.submit(inputs, 0.0, quality=False) for _ in range(3)]
+    assert imager.n == 0  # nothing made before a result is asked for
+    first = jobs[0].result()
+    assert imager.n == 3  # then every frame submitted so far, in order
+    assert [float(j.result().image[0, 0]) for j in jobs] == [1.0, 2.0, 3.0]
+    assert first is not None and first.frame_sum == pytest.approx(16.0)
+    later = pipe.submit(inputs, 0.0, quality=False)
+    assert imager.n == 3 and float(later.result().image[0, 0]) == 4.0
+    assert pipe._proc is None
+
+
+def test_without_the_worker_an_error_is_raised_for_its_frame_only() -> None:
     pipe = FramePipeline(_Breaks(), _Passes(), _Stats(), worker=False)
     inputs = (0.001, np.zeros(2), 0.0, np.zeros(2), 0.0)
-    assert pipe.submit(inputs, 0.0, quality=False).result() is not None
-    assert pipe._proc is None
+    jobs = [pipe.submit(inputs, 0.0, quality=False) for _ in range(3)]
+    assert jobs[0].result() is not None and jobs[1].result() is not None
+    with pytest.raises(ValueError, match="broke on frame 3"):
+        jobs[2].result()
+
+
+def test_without_the_worker_dropped_frames_do_not_pile_up() -> None:
+    # an image stall: frames made and dropped, never asked for; a ring's worth waiting are made
+    imager = _Counts()
+    pipe = FramePipeline(imager, _Passes(), _Stats(), worker=False, max_in_flight=2)
+    inputs = (0.001, np.zeros(2), 0.0, np.zeros(2), 0.0)
+    for _ in range(4):
+        pipe.submit(inputs, 0.0, quality=False, keep=False)
+    assert imager.n == 4 and not pipe._pending and not pipe._replies
+    assert float(pipe.submit(inputs, 0.0, quality=False).result().image[0, 0]) == 5.0
 
 
 @needs_fork
@@ -119,7 +158,7 @@ def test_pcle_run_reports_the_worker(tmp_path: Path) -> None:
     assert a == b
 
 
-def test_where_the_worker_cannot_start_the_frames_are_made_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_where_the_worker_cannot_start_the_frames_are_made_in_this_process(monkeypatch: pytest.MonkeyPatch) -> None:
     import multiprocessing.process as mpp
 
     def refuse(self: object) -> None:

@@ -269,6 +269,8 @@ class FramePipeline:
     tick, hybrid teleop, 20 s, three pairs). The order of the frames is the order they were taken in,
     so the imager's noise stream and its at-rest reuse see the same sequence and a run is the same
     bytes either way. A frame that fails raises when its result is asked for, as from the worker.
+    Frames that nobody asks for (dropped ones, during an injected image stall) are made once as
+    many are waiting as the ring has slots, so that a long stall does not end in a long batch.
     """
 
     def __init__(self, imager: Any, injector: Any, monitor: Any, worker: bool, max_in_flight: int = 4,
@@ -296,6 +298,8 @@ class FramePipeline:
             self._pending.append((job, inputs, t_s, quality))
             if not keep:
                 self._dropped.add(job)
+            if len(self._pending) >= self._slots_n:  # frames nobody asks for (an image stall): make them now
+                self._make_pending()
             return FrameJob(self, job)
         if self._proc is None:
             self._start()

@@ -1,13 +1,26 @@
-"""Shared fixtures: the CLI runner and the optional real-data folder."""
+"""Shared fixtures: the CLI runner and the optional real-data folder.
+
+The suite keeps its own disk cache (textures, bundle maps, compiled kernels), beside the user's:
+``platformdirs.user_cache_dir("pcle-tests")`` unless ``PCLE_CACHE_DIR`` is set. The suite draws
+about twenty textures; in the user's cache (4 GB, about 18 textures) they evicted the textures of
+a study run before, which then drew them again (a 14-user study after the suite: 6 min 25 s with
+57 s of system time, against 5 min 8-27 s with its textures cached; docs/performance.md).
+It is set here, before ``pcle_cli`` is imported, because the kernels' cache folder is fixed then.
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-import pytest
-from typer.testing import CliRunner
+import platformdirs
 
-from pcle_cli.cli import app
+os.environ.setdefault("PCLE_CACHE_DIR", platformdirs.user_cache_dir("pcle-tests"))
+
+import pytest  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+from pcle_cli.cli import app  # noqa: E402
 
 #: Real fibre-bundle frames shipped with the repository (``examples/data``, MIT, PyFibreBundle).
 DATA_DIR = Path(__file__).resolve().parents[1] / "examples" / "data"

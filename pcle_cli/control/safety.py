@@ -281,9 +281,9 @@ class SafetyMonitor:
         self._sum_frame_index: int | None = None
         self._frame_sum = 0.0
         self._frame_flags = (False, False)
-        #: Statistics of frames taken and not yet seen, by frame index: (frame, sum, flags) (:meth:`frame_acquired`).
+        #: Statistics of frames taken and not yet seen, by frame index: (frame, sum, flags) (:meth:`frame_taken`).
         self._acquired: dict[int, tuple[np.ndarray, float, tuple[bool, bool]]] = {}
-        self._pre_flags: tuple[bool, bool] | None = None  # the flags of frame_acquired for _sum_frame
+        self._pre_flags: tuple[bool, bool] | None = None  # the flags of frame_taken for _sum_frame
         self._saturated_level_f32 = float(np.float32(cfg.saturated_level))
         self._rejected = False
         self._accepted_obs: Observation | None = None
@@ -373,7 +373,7 @@ class SafetyMonitor:
                 del acquired[k]
 
     def _acquired_stats(self, frame: np.ndarray, index: int) -> tuple[float, tuple[bool, bool]] | None:
-        """``(sum, flags)`` of :meth:`frame_acquired` for this frame object, dropping older entries."""
+        """``(sum, flags)`` of :meth:`frame_taken` for this frame object, dropping older entries."""
         acquired = self._acquired
         got = acquired.get(index)
         if got is None or got[0] is not frame:
@@ -476,7 +476,7 @@ class SafetyMonitor:
         return None
 
     def _new_frame_sum(self, frame: np.ndarray, index: int) -> float:
-        """The sum of a frame seen for the first time (from :meth:`frame_acquired` when it was given)."""
+        """The sum of a frame seen for the first time (from :meth:`frame_taken` when it was given)."""
         pre = self._acquired_stats(frame, index)
         self._pre_flags = None if pre is None else pre[1]
         frame_sum = _frame_sum(frame) if pre is None else pre[0]

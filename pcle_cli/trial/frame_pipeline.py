@@ -292,29 +292,24 @@ class FramePipeline:
 
         ``keep=False``: the frame is made (the imager's frame count moves on) and dropped unread.
         """
+        job = self._sent
+        if not keep:
+            self._dropped.add(job)
+        if self.worker and self._proc is None:
+            self._start()  # may find that the frames must be made here after all (self.worker = False)
         if not self.worker:
-            job = self._sent
             self._sent = job + 1
             self._pending.append((job, inputs, t_s, quality))
-            if not keep:
-                self._dropped.add(job)
             if len(self._pending) >= self._slots_n:  # frames nobody asks for (an image stall): make them now
                 self._make_pending()
             return FrameJob(self, job)
-        if self._proc is None:
-            self._start()
-            if not self.worker:
-                return self.submit(inputs, t_s, quality, keep)
         while self._sent - self._got >= self._slots_n - 1:  # the ring is full: collect the oldest first
             self._receive()
         distance, xy, roll, v, _ = inputs
-        job = self._sent
         self._req[job % self._slots_n] = (float(distance), float(xy[0]), float(xy[1]), float(roll), float(v[0]),
                                           float(v[1]), float(t_s), 1.0 if quality else 0.0)
         self._sent = job + 1
         self._hdr[_H_SENT] = self._sent  # publishes the request written above
-        if not keep:
-            self._dropped.add(job)
         return FrameJob(self, job)
 
     def _start(self) -> None:
@@ -381,10 +376,14 @@ class FramePipeline:
             n = int(rows) * int(cols)
             image = self._img[k, :n].reshape(int(rows), int(cols)).copy()
             got = TakenFrame(image, cr, frame_sum, (blank != 0.0, saturated != 0.0), cp, mb)
+        self._keep(job, got)
+
+    def _keep(self, job: int, got: TakenFrame | None | BaseException) -> None:
+        """Keep a made frame's result for :meth:`_result`, or forget it if the frame was dropped."""
         if job in self._dropped:
             self._dropped.discard(job)
-            return
-        self._replies[job] = got
+        else:
+            self._replies[job] = got
 
     def _make_pending(self) -> None:
         """Make every frame submitted and not yet made, in submission order (no worker)."""
@@ -395,10 +394,7 @@ class FramePipeline:
                 got: TakenFrame | None | BaseException = take_frame(imager, inputs, t_s, injector, monitor, quality)
             except Exception as exc:  # raised when this frame's result is asked for, as from the worker
                 got = exc
-            if job in self._dropped:
-                self._dropped.discard(job)
-            else:
-                self._replies[job] = got
+            self._keep(job, got)
         self._got = self._sent
 
     def _result(self, job: int) -> TakenFrame | None:

@@ -154,3 +154,42 @@ def test_score_mbm_without_edges_is_the_same_at_every_size(tmp_path: Path, shape
     res = _invoke("score", str(path), "-m", "mbm", "--json")
     assert res.exit_code == 0, res.stderr
     assert json.loads(res.stdout)["files"][0]["metrics"]["mbm"] == "n/a (no edges)"
+
+
+def _columns_both_ways(path: Path, columns: tuple[str, ...]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """``_read_csv`` with its one-pass reader, and with the line-by-line reader alone."""
+    from pcle_cli.trial import recorder
+
+    fast = recorder._read_csv(path, columns)
+    original = recorder._parsed_rows
+    recorder._parsed_rows = lambda lines, n: None  # type: ignore[assignment]
+    try:
+        slow = recorder._read_csv(path, columns)
+    finally:
+        recorder._parsed_rows = original
+    return fast, slow
+
+
+def test_one_pass_csv_reader_gives_the_same_bits(good_run: Path, tmp_path: Path) -> None:
+    from pcle_cli.trial.recorder import FRAME_COLUMNS, TRAJ_COLUMNS
+
+    for name, cols in (("trajectory.csv", TRAJ_COLUMNS), ("frames.csv", FRAME_COLUMNS)):
+        fast, slow = _columns_both_ways(good_run / name, cols)
+        for c in cols:
+            assert fast[c].tobytes() == slow[c].tobytes(), (name, c)
+    # forms float() reads and the recorder does not write: nan, inf, an exponent, underscores, spaces
+    odd = tmp_path / "odd.csv"
+    odd.write_text("a,b\n1e-310,nan\n-inf, 2.5\n0.1,1_000.5\n")
+    fast, slow = _columns_both_ways(odd, ("a", "b"))
+    for c in "ab":
+        assert fast[c].tobytes() == slow[c].tobytes(), c
+    assert slow["b"][2] == 1000.5 and np.isnan(fast["b"][0])
+
+
+def test_a_blank_line_in_a_csv_is_named(good_run: Path, tmp_path: Path) -> None:
+    run = _copy(good_run, tmp_path)
+    lines = (run / "frames.csv").read_text().splitlines(keepends=True)
+    lines.insert(4, "\n")  # the one-pass reader would skip it; the file is refused at that line
+    (run / "frames.csv").write_text("".join(lines))
+    line = one_error_line(_invoke("report", str(run)))
+    assert "frames.csv" in line and "line 5" in line, line

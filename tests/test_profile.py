@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -85,3 +86,19 @@ def test_bad_input_exits_2_with_one_line(cli, args) -> None:
 def test_version(cli) -> None:
     res = cli("--version")
     assert res.exit_code == 0 and "pcle" in res.stdout
+
+
+def test_libyaml_loader_reads_what_the_python_loader_reads() -> None:
+    import yaml
+
+    from pcle_cli.profile import yaml_numbers
+
+    if yaml_numbers.CNumberLoader is None:
+        pytest.skip("PyYAML was built without libyaml")
+    texts = [p.read_text(encoding="utf-8") for p in sorted((Path(__file__).parents[1] / "profiles").glob("*.yaml"))]
+    texts.append("a: 1e6\nb: 1.0e1\nc: 1_000.5\nd: inf\ne: .inf\nf: '1e6'\ng: 12\nh: true\ni: null\nj: [1E-3, -Infinity]\n")
+    for text in texts:
+        py = yaml.load(text, Loader=yaml_numbers.NumberLoader)  # noqa: S506
+        c = yaml.load(text, Loader=yaml_numbers.CNumberLoader)  # noqa: S506
+        assert repr(py) == repr(c)
+    assert yaml_numbers.load_yaml("x: 1e6")["x"] == 1e6

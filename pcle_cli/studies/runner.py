@@ -265,17 +265,20 @@ class _Tracker:
         self.done_cost = 0.0
         self.left_cost = sum(self.cost.values())
         self.done = self.failed = self.retried = self.running = 0
+        self.last: str | None = None
         self.t0 = time.perf_counter()
         self.on_status = on_status
 
-    def finished(self, name: str, ok: bool) -> None:
+    def finished(self, name: str, ok: bool, emit: bool = True) -> None:
         if ok:
             self.done += 1
             self.done_cost += self.cost[name]
         else:
             self.failed += 1
         self.left_cost -= self.cost[name]
-        self.emit(name)
+        self.last = name
+        if emit:
+            self.emit(name)
 
     def emit(self, last: str | None = None) -> None:
         if self.on_status is None:
@@ -430,7 +433,7 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
     def fail(name: str, error: str, attempts: int) -> None:
         report.failures.append(Failure(name, by[name].seed, error, attempts))
         failed.add(name)
-        tracker.finished(name, ok=False)
+        tracker.finished(name, ok=False, emit=False)  # shown with the tasks that replace it
         settled(name)
         for d in dependents[name]:
             if waiting[d] is not None:
@@ -451,9 +454,12 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
                 task = by[name]
                 tries[name] += 1
                 tracker.running += 1
-                tracker.emit()
                 fut = pool.submit(call_task, task.fn, task.payload, *(outputs[n] for n in task.needs))
                 in_flight[fut] = name
+            # one status a round, once the finished tasks' places are filled: "running" is what runs
+            tracker.emit(tracker.last)
+            if not in_flight:
+                break
             done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
             if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
                 # A worker process died and every task in flight died with the pool. Alone in the
@@ -489,7 +495,7 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
                     if on_result is not None:
                         on_result(by[name], out.value)
                     report.done.append(name)
-                    tracker.finished(name, ok=True)
+                    tracker.finished(name, ok=True, emit=False)
                     settled(name)
                     for d in dependents[name]:
                         w = waiting[d]
@@ -502,6 +508,7 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
                     heapq.heappush(ready, (_rank_key(rank, order, name), name))
                 else:
                     fail(name, _describe(exc), tries[name])
+        tracker.emit(tracker.last)  # the last task's end
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return report
@@ -640,7 +647,7 @@ def _run_dask(tasks: Sequence[Task], spec: RunnerSpec, client: Any, given: dict[
                     if on_result is not None:
                         on_result(by[name], out.value)
                     report.done.append(name)
-                    tracker.finished(name, ok=True)
+                    tracker.finished(name, ok=True, emit=False)
                 else:
                     exc = fut.exception()
                     needs_failed = [n for n in by[name].needs if n in futures and futures[n].status == "error"]

@@ -148,7 +148,7 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
     """
     import tempfile
 
-    from pcle_cli.trial.runs import load_prior_file, run_one
+    from pcle_cli.trial.runs import load_prior_file, read_diagnostics, run_one
 
     prof = build_profile(job.profile)
     registration = scan["registration"] if (job.register_to is not None and scan is not None) else None
@@ -163,12 +163,15 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
         out = run_one(prof, job.framework, job.seed, Path(tmp) / "run", prior=prior, axial_variant=job.axial_variant,
                       figures=job.figures)
         files = read_tree(Path(out["run_dir"]))
+        # the study's truth diagnostics, read back from the files as the client would read them
+        # (here, in parallel, instead of serially after the last job)
+        diagnostics = read_diagnostics(out["run_dir"])
     summary = json.loads(files["summary.json"].decode("utf-8"))
     record = {"label": job.label, "key": list(job.key), "framework": job.framework, "seed": job.seed,
               "run_dir": job.run_dir, "axial": out["axial"], "registration": registration,
               "prior_from": job.prior_from, "prior_missing": wants_prior and prior is None, "info": job.info,
               "summary": summary}
-    return {"record": record, "files": files}
+    return {"record": record, "files": files, "diagnostics": diagnostics}
 
 
 def read_tree(folder: Path) -> dict[str, bytes]:
@@ -225,6 +228,9 @@ class Dispatch:
     failures: list[Any]
     report: Any
     skipped: int = 0
+    #: Truth diagnostics the jobs read back from their run directories, by ``run_dir`` (a trial
+    #: skipped by ``--resume`` has none: :func:`diagnostics` reads its folder).
+    diagnostics: dict[str, dict[str, Any] | None] = field(default_factory=dict)
 
     def missing(self) -> list[dict[str, Any]]:
         """The jobs without a result: name, seed and why (deterministic order)."""
@@ -264,6 +270,7 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
 
     by_name: dict[str, Job] = {}
     records: list[dict[str, Any]] = []
+    read_back: dict[str, dict[str, Any] | None] = {}
     producer = {j.register_to: j for j in jobs if j.register_to is not None}
     tasks: list[Task] = []
     given: dict[str, Any] = {}
@@ -314,11 +321,13 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
             return
         rec = commit_trial(job, result)
         records.append(rec)
+        if "diagnostics" in result:
+            read_back[job.run_dir] = result["diagnostics"]
         if on_done is not None:
             on_done(rec)
 
     report = run_tasks(tasks, runner, on_result=on_result, on_status=on_status, given=given)
-    return Dispatch(sorted(records, key=lambda r: tuple(r["key"])), report.failures, report, skipped)
+    return Dispatch(sorted(records, key=lambda r: tuple(r["key"])), report.failures, report, skipped, read_back)
 
 
 def execute(jobs: Sequence[Job], n_jobs: Any = 1,
@@ -527,8 +536,13 @@ def agreement_of(records: Sequence[dict[str, Any]], bootstrap: bool = False) -> 
                           paired(paired_table(records, FRAMEWORKS), bootstrap=bootstrap))
 
 
-def analyse_records(records: Sequence[dict[str, Any]], users: int) -> dict[str, Any]:
-    """Descriptives, the paper's ANOVA + Tukey HSD, the paired analysis and the agreement, as the JSON object."""
+def analyse_records(records: Sequence[dict[str, Any]], users: int,
+                    known_diagnostics: dict[str, dict[str, Any] | None] | None = None) -> dict[str, Any]:
+    """Descriptives, the paper's ANOVA + Tukey HSD, the paired analysis and the agreement, as the JSON object.
+
+    ``known_diagnostics``: the trials' truth diagnostics already read back, by run directory
+    (:func:`diagnostics`).
+    """
     from pcle_cli.studies.paper_values import STUDY_ANOVA_P, STUDY_MEANS
     from pcle_cli.studies.stats import analyse, paired
 
@@ -555,30 +569,30 @@ def analyse_records(records: Sequence[dict[str, Any]], users: int) -> dict[str, 
         "trials_done": sum(1 for r in records if r["summary"].get("done")),
         "registrations": len(regs),
         "registration_failures": sum(1 for r in regs if not r["ok"]),
-        "diagnostics": diagnostics(records),
+        "diagnostics": diagnostics(records, known_diagnostics),
         "orders": {str(u): [r["framework"] for r in sorted((r for r in records if r["info"].get("user") == u),
                                                              key=lambda r: r["info"]["position"])]
                    for u in sorted({r["info"].get("user") for r in records})},
     }
 
 
-def diagnostics(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
+def diagnostics(records: Sequence[dict[str, Any]],
+                known: dict[str, dict[str, Any] | None] | None = None) -> dict[str, dict[str, float | None]]:
     """Per framework, the mean over trials of :class:`pcle_cli.trial.task_metrics.MotionDiagnostics`.
 
     Read from the run directories (truth, analysis only: where MS comes from, and the clearance
     band after the first in-focus frame). A trial whose run directory cannot be read is left out.
+    ``known`` holds what the jobs already read back from the same files, by ``run_dir``
+    (:attr:`Dispatch.diagnostics`); the other trials' folders are read here.
     """
-    from pcle_cli.trial.recorder import read_run
-    from pcle_cli.trial.runs import run_diagnostics
+    from pcle_cli.trial.runs import read_diagnostics
 
+    known = known or {}
     per_fw: dict[str, list[dict[str, Any]]] = {fw: [] for fw in FRAMEWORKS}
     for rec in records:
-        try:
-            run = read_run(rec["run_dir"])
-        except PcleInputError:
-            continue
-        # the summary's time to focus (pcle report checks it against the files): no metrics recomputed here
-        per_fw.setdefault(rec["framework"], []).append(run_diagnostics(run, run.summary["metrics"].get("time_to_focus_s")))
+        diag = known[rec["run_dir"]] if rec["run_dir"] in known else read_diagnostics(rec["run_dir"])
+        if diag is not None:
+            per_fw.setdefault(rec["framework"], []).append(diag)
     out: dict[str, dict[str, float | None]] = {}
     for fw, rows in per_fw.items():
         keys = rows[0].keys() if rows else ()
@@ -665,7 +679,7 @@ def run_study(profile: Profile, opts: StudyOptions,
                 "records": [str(Path(j.record_path).relative_to(out)) for j in jobs if j.label in done],
                 "missing": run.missing()}
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2) + "\n")
-    result = _finish(run.records, opts.users, out)
+    result = _finish(run.records, opts.users, out, run.diagnostics)
     result["missing"] = run.missing()
     sim_s = sum(float(r["summary"]["sim_time_s"]) + float((r["registration"] or {}).get("time_s") or 0.0)
                 for r in run.records)
@@ -735,8 +749,9 @@ def reanalyse(out: Path) -> dict[str, Any]:
     return result
 
 
-def _finish(records: list[dict[str, Any]], users: int, out: Path) -> dict[str, Any]:
-    result = analyse_records(records, users)
+def _finish(records: list[dict[str, Any]], users: int, out: Path,
+            known_diagnostics: dict[str, dict[str, Any] | None] | None = None) -> dict[str, Any]:
+    result = analyse_records(records, users, known_diagnostics)
     result["out"] = str(out)
     result["figures"] = {"boxplots": str(boxplots(records, out / "study_boxplots.png"))}
     return result

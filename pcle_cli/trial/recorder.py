@@ -166,6 +166,9 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
     if tuple(lines[0].split(",")) != columns:
         raise PcleInputError(f"{path}: line 1: unexpected columns; was it written by this pcle version?")
     n = len(columns)
+    fast = _parsed_rows(lines, n)
+    if fast is not None:
+        return {c: fast[:, i] for i, c in enumerate(columns)}
     rows = []
     for i, line in enumerate(lines[1:], start=2):
         fields = line.split(",")
@@ -177,6 +180,26 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
             bad = next(v for v in fields if not _is_number(v))
             raise _damaged(path, f"line {i}: {bad!r} is not a number") from None
     return _columns(rows, columns)
+
+
+def _parsed_rows(lines: list[str], n: int) -> np.ndarray | None:
+    """The body of a well-formed CSV as a ``(rows, n)`` float array in one C pass, else ``None``.
+
+    NumPy's reader rounds every decimal exactly as ``float()`` does, so the values are the same
+    bits as the line-by-line path's (tests/test_recorder_io.py). Anything it might read where
+    ``float()`` would not (a blank line it skips, a short row) or cannot read returns ``None``,
+    and the caller's line-by-line path names the damaged line.
+    """
+    body = lines[1:]
+    if not body:
+        return np.zeros((0, n))
+    try:
+        arr = np.loadtxt(body, delimiter=",", comments=None, dtype=float, ndmin=2)
+    except ValueError:
+        return None
+    if arr.shape != (len(body), n):
+        return None
+    return arr
 
 
 def _is_number(text: str) -> bool:

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from pcle_cli.atomic import unique_dir
+from pcle_cli.errors import PcleInputError
 from pcle_cli.trial.loop import Trial, TrialOptions, write_run
 from pcle_cli.profile import Profile
 from pcle_cli.trial.recorder import RunData, read_run
@@ -103,6 +104,19 @@ def report_run(run_dir: str | Path) -> dict[str, Any]:
         "diagnostics": run_diagnostics(run, metrics.get("time_to_focus_s")),
         "contact": contact_summary_from_events(run.events),
     }
+
+
+def read_diagnostics(run_dir: str | Path) -> dict[str, Any] | None:
+    """:func:`run_diagnostics` of the run directory ``run_dir``, or ``None`` when it cannot be read.
+
+    The time to focus is the summary's (``pcle report`` checks it against the files): no
+    metric is recomputed.
+    """
+    try:
+        run = read_run(run_dir)
+    except PcleInputError:
+        return None
+    return run_diagnostics(run, run.summary["metrics"].get("time_to_focus_s"))
 
 
 def run_diagnostics(run: RunData, time_to_focus_s: float | None) -> dict[str, Any]:

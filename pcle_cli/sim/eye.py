@@ -12,6 +12,7 @@ analytic surface (:meth:`EyePhantom.clearance_m`), never from PyBullet contacts.
 
 from __future__ import annotations
 
+import functools
 import math
 import tempfile
 from pathlib import Path
@@ -93,12 +94,18 @@ def shell_mesh(cfg: EyeConfig, n_lat: int = 40, n_lon: int = 64) -> tuple[Vec, N
     return V, F
 
 
-def write_obj(path: Path, vertices: Vec, faces: NDArray[np.int64]) -> Path:
-    """Write a triangle mesh as Wavefront OBJ (1-based indices)."""
+def obj_text(vertices: Vec, faces: NDArray[np.int64]) -> str:
+    """A triangle mesh as Wavefront OBJ text (1-based indices)."""
     lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
+    return "\n".join(lines) + "\n"
+
+
+@functools.lru_cache(maxsize=8)
+def _shell_obj(cfg: EyeConfig) -> str:
+    """The shell's OBJ text, made once per phantom geometry in a process (a study's jobs share it:
+    about 40 ms of mesh and text a trial)."""
+    return obj_text(*shell_mesh(cfg))
 
 
 class EyePhantom:
@@ -122,9 +129,10 @@ class EyePhantom:
         #: The eye centre now (base frame), kept with the offset for the clearance kernel.
         self._center: Vec = EYE_CENTER_M + self.offset_m
         self._offset_l: list[float] = self.offset_m.tolist()
-        V, F = shell_mesh(cfg)
+        text = _shell_obj(cfg)
         with tempfile.TemporaryDirectory(prefix="pcle_eye_") as tmp:
-            obj = write_obj(Path(tmp) / "eye_shell.obj", V, F)
+            obj = Path(tmp) / "eye_shell.obj"
+            obj.write_text(text, encoding="utf-8")
             col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(obj), flags=pb.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=client)
             vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(obj), rgbaColor=[0.95, 0.85, 0.8, 0.45], physicsClientId=client)
         self.body = pb.createMultiBody(

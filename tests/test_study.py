@@ -200,3 +200,38 @@ def test_bad_input_is_one_line(cli, tmp_path: Path) -> None:
     assert res.exit_code == 2 and "no study.json" in res.output
     assert cli("study", "--users", "1").exit_code == 2
     assert cli("study", "--users", "2", "--side-mm", "50", "--out", str(tmp_path / "x")).exit_code == 2
+
+
+def test_the_study_takes_the_diagnostics_its_jobs_read_back(tiny_study: tuple[Path, dict], tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A study job returns its run's diagnostics (as the client would read them); the analysis then reads no folder."""
+    import pcle_cli.trial.runs as runs
+    from pcle_cli.studies.study import diagnostics, read_record, trial_task
+
+    out, data = tiny_study
+    records = [read_record(p) for p in sorted(out.glob("u*/*.trial.json"))]
+    known = {r["run_dir"]: runs.read_diagnostics(r["run_dir"]) for r in records}
+    assert all(v is not None for v in known.values())
+
+    def no_reading(run_dir: object) -> None:
+        raise AssertionError(f"the analysis read {run_dir} again")
+
+    monkeypatch.setattr(runs, "read_diagnostics", no_reading)
+    assert diagnostics(records, known) == data["diagnostics"]
+    monkeypatch.undo()
+
+    # the job side: on (pcle study) it returns what the client reads from the committed folder; off, nothing
+    from dataclasses import replace
+
+    from pcle_cli.studies.study import commit_trial
+
+    job = next(j for j in plan_study(Profile(), StudyOptions(users=2, seed=5, out=tmp_path)) if j.framework == "teleop")
+    prof = json.loads(json.dumps(job.profile))
+    prof["task"].update(side_mm=0.2, duration_s=0.3)
+    prof["imaging"].update(texture_px_um=2.0, frame_px=256)
+    job = replace(job, profile=prof, diagnostics=True)
+    result = trial_task(job)
+    commit_trial(job, result)
+    assert result["diagnostics"] is not None
+    assert result["diagnostics"] == runs.read_diagnostics(job.run_dir)
+    assert "diagnostics" not in trial_task(replace(job, diagnostics=False))

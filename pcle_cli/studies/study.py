@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +94,9 @@ class Job:
     info: dict[str, Any] = field(default_factory=dict)
     #: Draw the run directory's figures (``pcle study --figures``); off by default (matplotlib costs ~1 s a run).
     figures: bool = False
+    #: Read the run directory back in the job and return its truth diagnostics with the record
+    #: (``pcle study``, whose analysis uses them: :func:`diagnostics`); off for the commands that do not.
+    diagnostics: bool = False
 
 
 def scan_name(job: Job) -> str:
@@ -165,13 +168,16 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
         files = read_tree(Path(out["run_dir"]))
         # the study's truth diagnostics, read back from the files as the client would read them
         # (here, in parallel, instead of serially after the last job)
-        diagnostics = read_diagnostics(out["run_dir"])
+        diagnostics = read_diagnostics(out["run_dir"]) if job.diagnostics else None
     summary = json.loads(files["summary.json"].decode("utf-8"))
     record = {"label": job.label, "key": list(job.key), "framework": job.framework, "seed": job.seed,
               "run_dir": job.run_dir, "axial": out["axial"], "registration": registration,
               "prior_from": job.prior_from, "prior_missing": wants_prior and prior is None, "info": job.info,
               "summary": summary}
-    return {"record": record, "files": files, "diagnostics": diagnostics}
+    result: dict[str, Any] = {"record": record, "files": files}
+    if job.diagnostics:
+        result["diagnostics"] = diagnostics
+    return result
 
 
 def read_tree(folder: Path) -> dict[str, bytes]:
@@ -663,7 +669,8 @@ def run_study(profile: Profile, opts: StudyOptions,
         if (out / PLAN).exists():
             raise PcleInputError(f"{out} holds an unfinished study; continue it with --resume {out} "
                                  "or choose another --out")
-    jobs = plan_study(profile, opts)
+    # the jobs read their diagnostics back (the analysis below needs them)
+    jobs = [replace(j, diagnostics=True) for j in plan_study(profile, opts)]
     if not resume:
         write_text_atomic(out / PLAN, json.dumps({"kind": "pcle-study-plan", "users": opts.users, "seed": opts.seed,
                                                   "profile": profile_to_dict(profile)}, indent=2) + "\n")

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 import pytest
 import tifffile
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from pcle_cli.cli import app
@@ -193,3 +195,30 @@ def test_a_blank_line_in_a_csv_is_named(good_run: Path, tmp_path: Path) -> None:
     (run / "frames.csv").write_text("".join(lines))
     line = one_error_line(_invoke("report", str(run)))
     assert "frames.csv" in line and "line 5" in line, line
+
+
+_TOKENS = ("0", "1", "-2.5", "1e-310", "5e-324", "1.7976931348623157e308", "nan", "inf", "-inf", "Infinity", " 3 ",
+           "1_0", "0x10", "", "x", "1 2", "1.5\r", "+.5", "\u0661", "1e", "--1")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(st.sampled_from(_TOKENS), min_size=1, max_size=4), min_size=0, max_size=6))
+def test_one_pass_reader_agrees_with_float_or_defers(rows: list[list[str]]) -> None:
+    """The one-pass reader gives float()'s bits or hands the file to the line-by-line reader, never other values."""
+    from pcle_cli.trial.recorder import _parsed_rows
+
+    n = 3
+    lines = ["a,b,c", *(",".join(r) for r in rows)]
+    fast = _parsed_rows(lines, n)
+    try:
+        want = []
+        for line in lines[1:]:
+            fields = line.split(",")
+            if len(fields) != n:
+                raise ValueError("columns")
+            want.append([float(v) for v in fields])
+    except ValueError:
+        assert fast is None
+        return
+    if fast is not None:
+        assert fast.tobytes() == np.asarray(want, dtype=float).reshape(-1, n).tobytes()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,7 +195,9 @@ def _parsed_rows(lines: list[str], n: int) -> np.ndarray | None:
     if not body:
         return np.zeros((0, n))
     try:
-        arr = np.loadtxt(body, delimiter=",", comments=None, dtype=float, ndmin=2)
+        with warnings.catch_warnings():  # "input contained no data" (blank lines only): refused below
+            warnings.simplefilter("ignore", UserWarning)
+            arr = np.loadtxt(body, delimiter=",", comments=None, dtype=float, ndmin=2)
     except ValueError:
         return None
     if arr.shape != (len(body), n):

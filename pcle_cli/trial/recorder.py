@@ -16,7 +16,6 @@ Layout of a run directory::
 
 from __future__ import annotations
 
-import csv
 import json
 import warnings
 from dataclasses import dataclass, field

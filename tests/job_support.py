@@ -39,3 +39,11 @@ def kill_once(arg: tuple[str, int]) -> int:
         Path(marker).write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
     return 10 * x
+
+
+def nap(x: int) -> int:
+    """Take a moment (long enough that two workers overlap), then return ``x``."""
+    import time
+
+    time.sleep(0.05)
+    return x

@@ -114,3 +114,16 @@ def test_an_unfinished_study_folder_points_to_resume(cli: Any, tmp_path: Path) -
     res = cli("study", "--users", "2", "--out", str(tmp_path / "s"), "--json")
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 2 and len(lines) == 1 and f"--resume {tmp_path / 's'}" in lines[0], res.stderr
+
+
+def test_status_counts_the_running_tasks_after_the_pool_is_refilled() -> None:
+    """With work waiting, every status shows the pool full: a finished task's place is filled first."""
+    from job_support import nap
+
+    seen: list[Any] = []
+    tasks = [Task(f"t{i}", nap, i, seed=i, cost=1.0) for i in range(6)]
+    report = run_tasks(tasks, RunnerSpec(jobs=2), on_status=seen.append)
+    assert len(report.done) == 6 and seen
+    waiting = [s for s in seen if s.done + s.failed + s.running < s.total]
+    assert waiting and all(s.running == 2 for s in waiting), [(s.done, s.running) for s in seen]
+    assert seen[-1].done == 6 and seen[-1].running == 0

@@ -647,7 +647,7 @@ def _run_dask(tasks: Sequence[Task], spec: RunnerSpec, client: Any, given: dict[
                     if on_result is not None:
                         on_result(by[name], out.value)
                     report.done.append(name)
-                    tracker.finished(name, ok=True, emit=False)
+                    tracker.finished(name, ok=True)
                 else:
                     exc = fut.exception()
                     needs_failed = [n for n in by[name].needs if n in futures and futures[n].status == "error"]

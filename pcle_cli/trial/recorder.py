@@ -186,7 +186,7 @@ def _parsed_rows(lines: list[str], n: int) -> np.ndarray | None:
     """The body of a well-formed CSV as a ``(rows, n)`` float array in one C pass, else ``None``.
 
     NumPy's reader rounds every decimal exactly as ``float()`` does, so the values are the same
-    bits as the line-by-line path's (tests/test_recorder_io.py). Anything it might read where
+    bits as the line-by-line path's (tests/test_damaged_input.py). Anything it might read where
     ``float()`` would not (a blank line it skips, a short row) or cannot read returns ``None``,
     and the caller's line-by-line path names the damaged line.
     """

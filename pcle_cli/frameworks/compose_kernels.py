@@ -9,8 +9,6 @@ Python paths.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 

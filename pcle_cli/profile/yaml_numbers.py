@@ -34,10 +34,6 @@ if getattr(yaml, "__with_libyaml__", False):
     class CNumberLoader(yaml.CSafeLoader):  # type: ignore[no-redef]
         """:class:`NumberLoader` on libyaml's parser."""
 
-for _loader in (NumberLoader, CNumberLoader):
-    if _loader is not None:
-        _loader.add_implicit_resolver("tag:yaml.org,2002:float", FLOAT_PATTERN, list("-+0123456789.iInN"))
-
 
 def _construct_float(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> float:
     text = loader.construct_scalar(node)
@@ -49,6 +45,7 @@ def _construct_float(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> float:
 
 for _loader in (NumberLoader, CNumberLoader):
     if _loader is not None:
+        _loader.add_implicit_resolver("tag:yaml.org,2002:float", FLOAT_PATTERN, list("-+0123456789.iInN"))
         _loader.add_constructor("tag:yaml.org,2002:float", _construct_float)
 
 

@@ -458,8 +458,6 @@ def _run_local(tasks: Sequence[Task], spec: RunnerSpec, given: dict[str, Any],
                 in_flight[fut] = name
             # one status a round, once the finished tasks' places are filled: "running" is what runs
             tracker.emit(tracker.last)
-            if not in_flight:
-                break
             done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
             if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
                 # A worker process died and every task in flight died with the pool. Alone in the

@@ -168,16 +168,13 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
         files = read_tree(Path(out["run_dir"]))
         # the study's truth diagnostics, read back from the files as the client would read them
         # (here, in parallel, instead of serially after the last job)
-        diagnostics = read_diagnostics(out["run_dir"]) if job.diagnostics else None
+        extra = {"diagnostics": read_diagnostics(out["run_dir"])} if job.diagnostics else {}
     summary = json.loads(files["summary.json"].decode("utf-8"))
     record = {"label": job.label, "key": list(job.key), "framework": job.framework, "seed": job.seed,
               "run_dir": job.run_dir, "axial": out["axial"], "registration": registration,
               "prior_from": job.prior_from, "prior_missing": wants_prior and prior is None, "info": job.info,
               "summary": summary}
-    result: dict[str, Any] = {"record": record, "files": files}
-    if job.diagnostics:
-        result["diagnostics"] = diagnostics
-    return result
+    return {"record": record, "files": files, **extra}
 
 
 def read_tree(folder: Path) -> dict[str, bytes]:

@@ -398,9 +398,8 @@ class FramePipeline:
         self._got = self._sent
 
     def _result(self, job: int) -> TakenFrame | None:
-        if not self.worker:
-            if job not in self._replies:
-                self._make_pending()
+        if not self.worker and job not in self._replies:
+            self._make_pending()
         while self._got <= job:
             self._receive()
         got = self._replies.pop(job)

@@ -95,3 +95,30 @@ def test_plain_frameworks_ignore_the_controller_thresholds(framework: str) -> No
         finally:
             trial.close()
     assert runs[0] == runs[1]
+
+
+def test_a_scan_only_trial_sees_and_does_what_a_recorded_one_does() -> None:
+    """A registration scan skips CPBD, MBM and the truth clearance; the scan itself is the same.
+
+    It fails if skipping them changed anything a controller, the operator or the monitor sees
+    (the frames' CR, the tip and joint paths), or if the skipped columns were still filled.
+    """
+    prof = load_profile()
+    runs = []
+    for scan_only in (False, True):
+        trial = Trial(prof, TrialOptions(framework="hybrid-teleop", seed=4, axial_variant="optimizer",
+                                         duration_s=2.0, scan_only=scan_only))
+        try:
+            trial.run()
+            runs.append(trial.recorder.columns())
+        finally:
+            trial.close()
+    (traj, frames), (traj_scan, frames_scan) = runs
+    assert np.isfinite(frames["cpbd"]).sum() > 0 and np.isfinite(frames["clearance_m"]).all()
+    assert np.isnan(frames_scan["cpbd"]).all() and np.isnan(frames_scan["mbm"]).all()
+    assert np.isnan(frames_scan["clearance_m"]).all() and np.isnan(traj_scan["clearance_m"]).all()
+    for name in ("t_s", "cr", "tip_x_m", "tip_y_m", "tip_z_m", "intensity"):
+        np.testing.assert_array_equal(frames_scan[name], frames[name], err_msg=name)
+    for name, column in traj.items():
+        if name != "clearance_m":
+            np.testing.assert_array_equal(traj_scan[name], column, err_msg=name)

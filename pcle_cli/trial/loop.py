@@ -28,6 +28,7 @@ the ground truth (clearance, contact, eye pose) goes to the recorder alone (DESI
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -103,6 +104,11 @@ class TrialOptions:
     #: Make each frame's pixels and scores in a worker process during its acquisition latency
     #: (:mod:`pcle_cli.trial.frame_pipeline`): the same run, sooner on a machine with a free CPU.
     frame_worker: bool = False
+    #: A registration scan (:mod:`pcle_cli.trial.registration_scan`): keep what its fit reads (each
+    #: frame's CR and tip position) and skip what only a trial's records read, the frames' CPBD and MBM
+    #: and the truth clearance (NaN in the rows). Nothing the controllers, the operator or the safety
+    #: monitor see changes, so the scan and its prior are the same.
+    scan_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -264,11 +270,12 @@ class Trial:
         stalled = self.injector.frame_stalled(t_s)
         index = self._acquired_n
         # A stalled frame's pixels are made all the same (the imager's frame count moves on) and dropped.
-        job = self.frames.submit(inputs, t_s, not stalled and index % QUALITY_EVERY_FRAMES == 0, keep=not stalled)
+        quality = not stalled and index % QUALITY_EVERY_FRAMES == 0 and not self.options.scan_only
+        job = self.frames.submit(inputs, t_s, quality, keep=not stalled)
         if stalled:  # injected stall: no frame arrives, the last one ages
             return
         self._acquired_n += 1
-        clearance_m = self.world.clearance_m()  # truth: recorder only
+        clearance_m = math.nan if self.options.scan_only else self.world.clearance_m()  # truth: recorder only
         tip_p = self.world.robot.tip_pose()[0].tolist()
         self._in_flight.append((self.tick + self.latency_ticks, PendingFrame(t_s, index, clearance_m, tip_p, job)))
 
@@ -367,7 +374,7 @@ class Trial:
             if target is not None:
                 robot.set_joint_targets(target)
         self.last_cmd, self.last_qd = cmd, qd
-        clearance_m = self.world.clearance_m()  # truth: recorder only
+        clearance_m = math.nan if self.options.scan_only else self.world.clearance_m()  # truth: recorder only
         self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m,
                                   self._block_departure_m())
         mode_code = AXIAL_MODES.index(mode) if mode in AXIAL_MODES else len(AXIAL_MODES) - 1

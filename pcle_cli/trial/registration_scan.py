@@ -110,7 +110,7 @@ def run_registration(profile: Profile, seed: int, out: Path, *, framework: str =
     from pcle_cli.trial.frame_pipeline import frame_worker_default
 
     opts = TrialOptions(framework=framework, seed=seed, prior=None, axial_variant="optimizer", path_file=region_file,
-                        frame_worker=frame_worker_default(profile.task.duration_s))
+                        frame_worker=frame_worker_default(profile.task.duration_s), scan_only=True)
     trial = Trial(profile, opts)
     if trial.framework.axial != "autofocus":
         trial.close()

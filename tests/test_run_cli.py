@@ -154,6 +154,8 @@ BAD_CASES: dict[str, tuple[tuple[str, ...], str]] = {
     "bad-set-key": (("run", "--set", "task.no_such_key=1"), "no_such_key"),
     "report-missing-dir": (("report", "{missing_dir}"), "not found"),
     "report-half-written": (("report", "{half}"), "COMPLETE"),
+    "path-missing": (("run", "--path", "{missing}"), "no such file"),
+    "path-a-folder": (("run", "--path", "{half}"), "not a regular file"),
 }
 
 

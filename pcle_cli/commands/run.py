@@ -59,7 +59,8 @@ def run(
 
     parse_faults(inject or [])  # malformed values and unknown kinds: one line, exit 2
     if path is not None and not path.is_file():
-        raise PcleInputError(f"--path {str(path)!r}: no such file; give a CSV or YAML file of x_mm, y_mm waypoints")
+        what = "not a regular file" if path.exists() else "no such file"
+        raise PcleInputError(f"--path {str(path)!r}: {what}; give a CSV or YAML file of x_mm, y_mm waypoints")
     spec = get_spec(framework)  # unknown names and broken plugins: one line, before anything is built
     hybrid = spec.axial == "autofocus"
     for opt, value in (("--prior", prior), ("--axial", axial)):

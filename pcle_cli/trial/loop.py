@@ -275,9 +275,13 @@ class Trial:
         if stalled:  # injected stall: no frame arrives, the last one ages
             return
         self._acquired_n += 1
-        clearance_m = math.nan if self.options.scan_only else self.world.clearance_m()  # truth: recorder only
+        clearance_m = self._recorded_clearance_m()
         tip_p = self.world.robot.tip_pose()[0].tolist()
         self._in_flight.append((self.tick + self.latency_ticks, PendingFrame(t_s, index, clearance_m, tip_p, job)))
+
+    def _recorded_clearance_m(self) -> float:
+        """The truth clearance for the recorder alone (NaN in a scan, whose records nobody reads but the fit)."""
+        return math.nan if self.options.scan_only else self.world.clearance_m()
 
     def _settle(self, pending: PendingFrame) -> AcquiredFrame:
         """Wait for a pending frame's job and record it (once): frames.csv, frames.npz, the monitor's statistics."""
@@ -374,7 +378,7 @@ class Trial:
             if target is not None:
                 robot.set_joint_targets(target)
         self.last_cmd, self.last_qd = cmd, qd
-        clearance_m = math.nan if self.options.scan_only else self.world.clearance_m()  # truth: recorder only
+        clearance_m = self._recorded_clearance_m()
         self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m,
                                   self._block_departure_m())
         mode_code = AXIAL_MODES.index(mode) if mode in AXIAL_MODES else len(AXIAL_MODES) - 1

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,8 +114,8 @@ class Recorder:
             (tmp / "trajectory.csv").write_text(_csv_text(TRAJ_COLUMNS, traj), encoding="utf-8")
             (tmp / "frames.csv").write_text(_csv_text(FRAME_COLUMNS, frames), encoding="utf-8")
             stack = np.stack(self.sampled_frames) if self.sampled_frames else np.zeros((0, 1, 1), np.uint8)
-            np.savez_compressed(tmp / "frames.npz", frames=stack, index=np.asarray(self.sampled_index, dtype=np.int64),
-                                t_s=np.asarray(self.sampled_t_s, dtype=float))
+            write_npz(tmp / "frames.npz", {"frames": stack, "index": np.asarray(self.sampled_index, dtype=np.int64),
+                                           "t_s": np.asarray(self.sampled_t_s, dtype=float)})
             (tmp / "events.jsonl").write_text("".join(json.dumps(e, sort_keys=True) + "\n" for e in self.events), encoding="utf-8")
             (tmp / "summary.json").write_text(_json_dumps(summary), encoding="utf-8")
             (tmp / "timing.json").write_text(_json_dumps(timing), encoding="utf-8")
@@ -134,6 +135,31 @@ class RunData:
     frames: dict[str, np.ndarray]
     events: list[dict[str, Any]]
     summary: dict[str, Any]
+
+
+#: Arrays up to this many bytes go into a classic zip entry; larger ones need ZIP64 headers
+#: (zipfile refuses sizes past 2**31 - 1 without them; the margin covers the .npy header).
+NPZ_CLASSIC_MAX_BYTES = 2**31 - 1 - 2**16
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` (what ``numpy.load`` reads) whose bytes depend on the data only.
+
+    ``numpy.savez_compressed`` forces ZIP64 headers on every entry, and CPython's ``zipfile``
+    wrote those differently between patch releases: a run's ``frames.npz`` from Python 3.11.2
+    and 3.11.7 held the same arrays with different headers (issue 15, ninth round). Here each
+    entry is a classic zip entry (ZIP64 only past :data:`NPZ_CLASSIC_MAX_BYTES`), dated
+    1980-01-01 like numpy's, made on "Unix" whatever the OS, deflated at zlib's default level as numpy does.
+    """
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in arrays.items():
+            arr = np.asanyarray(value)
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3  # "Unix" on every OS (zipfile's default is 0 on Windows)
+            info.external_attr = 0o100644 << 16  # a regular file, rw-r--r--
+            with zf.open(info, "w", force_zip64=arr.nbytes > NPZ_CLASSIC_MAX_BYTES) as f:
+                np.lib.format.write_array(f, arr, allow_pickle=False)
 
 
 def _columns(rows: Any, columns: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -99,34 +99,31 @@ def time_stage(fn: Callable[[], object], min_calls: int = 50, min_time_s: float 
 
 
 def machine_info() -> dict[str, object]:
-    """CPU, core count and library versions, for the ``machine`` block of ``pcle bench --json``."""
+    """CPU, core count and library versions, for the ``machine`` block of ``pcle bench --json``.
+
+    The first keys are the bench's own (threads, the frame worker); the rest is
+    :func:`pcle_cli.environment.environment`, what a run directory's ``environment.json`` holds.
+    """
     import os
-    import platform
 
     import cv2
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    from pcle_cli.environment import environment
     from pcle_cli.trial.frame_pipeline import frame_worker_default
 
+    env = environment()
     return {
-        "cpu": cpu,
-        "cores_n": os.cpu_count(),
+        "cpu": env.pop("cpu"),
+        "cores_n": env.pop("cores_n"),
         "opencv_threads_n": cv2.getNumThreads(),
         "blas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
         # trial_second makes its frames in a worker process when this is true (trial/frame_pipeline.py)
         "frame_worker": frame_worker_default(),
-        "python": platform.python_version(),
+        "python": env.pop("python"),
         "numpy": np.__version__,
         "opencv": cv2.__version__,
-        "platform": platform.platform(),
+        "platform": env.pop("platform"),
+        **env,
     }
 
 

@@ -26,6 +26,7 @@ pytest.importorskip("distributed", reason="the cluster extra is not installed (p
 
 from pcle_cli.cli import app  # noqa: E402
 from pcle_cli.studies.runner import RunnerSpec, Task, run_tasks  # noqa: E402
+from pcle_cli.trial.recorder import UNREPRODUCIBLE_FILES  # noqa: E402
 
 from job_support import always_fail, kill_once, square  # noqa: E402
 
@@ -51,9 +52,9 @@ def _study(folder: Path, *args: str) -> dict[str, Any]:
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
-    """Every deterministic file of a study folder (timing.json files are wall-clock figures)."""
+    """Every deterministic file of a study folder (timing.json and environment.json say when and where)."""
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and p.name != "timing.json"}
+            if p.is_file() and p.name not in UNREPRODUCIBLE_FILES}
 
 
 def _untimed(result: dict[str, Any]) -> str:

@@ -187,7 +187,7 @@ def test_sim_node_and_ros_run_end_to_end(tmp_path: Path) -> None:
 
 def _check_run(run_dir: Path, outcome: dict) -> None:
     for name in ("COMPLETE", "profile.yaml", "meta.json", "trajectory.csv", "frames.csv", "frames.npz", "events.jsonl",
-                 "summary.json", "timing.json", "path3d.png", "cr.png", "clearance.png"):
+                 "summary.json", "timing.json", "environment.json", "path3d.png", "cr.png", "clearance.png"):
         assert (run_dir / name).is_file(), name
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["backend"] == "ros" and summary["framework"] == "hybrid-teleop"

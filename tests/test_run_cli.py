@@ -26,7 +26,7 @@ SHORT = ("--duration", "1.5", "--set", "task.side_mm=0.5")
 METRIC_KEYS = {"mean_cr", "in_focus_pct", "motion_smoothness", "task_time_s", "mean_cpbd", "mean_mbm",
                "min_clearance_um", "contacts"}
 RUN_FILES = ("COMPLETE", "profile.yaml", "trajectory.csv", "frames.csv", "frames.npz", "events.jsonl",
-             "summary.json", "path3d.png", "cr.png", "clearance.png")
+             "summary.json", "timing.json", "environment.json", "path3d.png", "cr.png", "clearance.png")
 
 
 def _invoke(*args: str) -> Any:

@@ -34,6 +34,7 @@ import numpy as np
 
 from pcle_cli.atomic import write_text_atomic
 from pcle_cli.errors import JobsFailed, PcleInputError
+from pcle_cli.environment import environment
 from pcle_cli.plots import pyplot, save_figure
 from pcle_cli.profile import Profile, build_profile, profile_to_dict
 
@@ -687,7 +688,8 @@ def run_study(profile: Profile, opts: StudyOptions,
     result["missing"] = run.missing()
     sim_s = sum(float(r["summary"]["sim_time_s"]) + float((r["registration"] or {}).get("time_s") or 0.0)
                 for r in run.records)
-    timing = {**run.report.timing(), "simulated_s": round(sim_s, 2), "resumed_trials": run.skipped}
+    timing = {**run.report.timing(), "simulated_s": round(sim_s, 2), "resumed_trials": run.skipped,
+              "environment": environment()}  # the client's; each run directory has its worker's
     write_text_atomic(out / TIMING, json.dumps(timing, indent=2) + "\n")
     result["timing"] = timing
     return result

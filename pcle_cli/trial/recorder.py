@@ -10,6 +10,8 @@ Layout of a run directory::
     events.jsonl      one JSON object per event (mode changes, faults, watchdogs)
     summary.json      task metrics (deterministic: same seed and profile, same bytes)
     timing.json       wall-clock figures (real-time factor, deadline misses): not deterministic
+    environment.json  where the run was made (Python, packages, CPU, SIMD and BLAS targets, zlib):
+                      what the other files' bytes depend on, not part of them (docs/determinism.md)
     path3d.png, cr.png, clearance.png
     COMPLETE          written last; a directory without it is not a finished run
 """
@@ -27,8 +29,13 @@ import numpy as np
 import yaml
 
 from pcle_cli.atomic import atomic_dir, is_complete
+from pcle_cli.environment import environment
 from pcle_cli.errors import PcleInputError, RunDirectoryError
 from pcle_cli.profile import Profile, build_profile, load_yaml, profile_to_dict
+
+#: The files of a run directory that say when and where it was made, not what it is: the only ones
+#: that two runs of the same seed and profile on the same software may hold different bytes in.
+UNREPRODUCIBLE_FILES: tuple[str, ...] = ("timing.json", "environment.json")
 
 #: Codes of the axial modes in trajectory.csv's ``axial_mode`` column.
 AXIAL_MODES: tuple[str, ...] = ("operator", "gradient", "explore", "repeat", "hold", "model", "guard", "none")
@@ -119,6 +126,7 @@ class Recorder:
             (tmp / "events.jsonl").write_text("".join(json.dumps(e, sort_keys=True) + "\n" for e in self.events), encoding="utf-8")
             (tmp / "summary.json").write_text(_json_dumps(summary), encoding="utf-8")
             (tmp / "timing.json").write_text(_json_dumps(timing), encoding="utf-8")
+            (tmp / "environment.json").write_text(_json_dumps(environment()), encoding="utf-8")
             if plots is not None:
                 plots(tmp, *self.columns())
         return Path(run_dir)

@@ -31,8 +31,10 @@ PACKAGES: tuple[str, ...] = ("pcle", "numpy", "scipy", "numba", "llvmlite", "ope
 
 
 def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo`` on Linux, else what :mod:`platform` knows)."""
-    cpu = platform.processor() or platform.machine()
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else what :mod:`platform` knows).
+
+    ``platform.processor()`` is asked only off Linux: there it runs ``uname -p`` (about 9 ms).
+    """
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
             for line in fh:
@@ -40,7 +42,7 @@ def cpu_model() -> str:
                     return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return cpu
+    return platform.processor() or platform.machine()
 
 
 def _version(name: str) -> str | None:

@@ -27,6 +27,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("frameworks", "frameworks_cmd", "frameworks"),
     ("run", "run", "run"),
     ("report", "report", "report"),
+    ("compare", "compare", "compare"),
     ("register", "register", "register"),
     ("score", "score", "score"),
     ("mosaic", "mosaic", "mosaic"),

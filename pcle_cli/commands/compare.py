@@ -1,0 +1,77 @@
+"""``pcle compare``: are two run directories the same run, and if not, where do they part?"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+from rich.text import Text
+
+from pcle_cli.commands._common import JsonOpt, console, print_json, styled
+
+
+def _value(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def compare(
+    run_a: Annotated[Path, typer.Argument(help="A run directory written by 'pcle run' (or a study's).")],
+    run_b: Annotated[Path, typer.Argument(help="The run directory to hold against RUN_A.")],
+    json_out: JsonOpt = False,
+) -> None:
+    """Compare two run directories file by file: exit 0 when they are the same run, 1 when they differ.
+
+    timing.json and environment.json (when and where a run was made) are listed but do not count.
+    For differing runs it shows where the trajectory and the frame table part, which task metrics
+    moved, and what differs between the two environments (docs/determinism.md).
+    """
+    from pcle_cli.trial.run_compare import compare_runs
+
+    result = compare_runs(run_a, run_b)
+    if json_out:
+        print_json(result.to_json())
+    else:
+        _print(result)
+    if not result.same:
+        raise typer.Exit(1)
+
+
+def _print(result: Any) -> None:
+    from pcle_cli.trial.recorder import UNREPRODUCIBLE_FILES
+
+    files = Table(title=Text(f"pcle compare: {result.a} against {result.b}"), title_justify="left")
+    files.add_column("file")
+    files.add_column("state")
+    for name, state in result.files.items():
+        note = " (does not count: when and where)" if name in UNREPRODUCIBLE_FILES else ""
+        style = "green" if state == "same" else ("dim" if note else "red")
+        files.add_row(Text(name), styled(state + note, style))
+    console.print(files)
+    for t in result.tables:
+        at = f" (t = {t.first_t_s:.4f} s in a)" if t.first_t_s is not None else ""
+        console.print(Text(f"{t.file}: first difference at row {t.first_row}{at}; {t.rows_differing_n} of "
+                           f"{min(t.rows_a, t.rows_b)} common rows differ; rows {t.rows_a} (a) and {t.rows_b} (b)"))
+        if t.max_abs_diff:
+            worst = ", ".join(f"{c} {v:.3g}" for c, v in list(t.max_abs_diff.items())[:8])
+            console.print(Text(f"  largest |b - a|: {worst}"))
+    for title, diffs, n in (("summary.json", result.summary, result.summary_differing_n),
+                            ("environment.json", result.environment, result.environment_differing_n)):
+        if not n:
+            continue
+        table = Table(title=Text(f"{title}: {n} value(s) differ" + (f", the first {len(diffs)} shown" if n > len(diffs) else "")),
+                      title_justify="left")
+        for col in ("key", "a", "b"):
+            table.add_column(col)
+        for key, (va, vb) in diffs.items():
+            table.add_row(Text(key), Text(_value(va)), Text(_value(vb)))
+        console.print(table)
+    if result.same:
+        console.print(styled("the same run: every file but timing.json and environment.json is the same bytes", "green"))
+    else:
+        console.print(styled("different runs", "red"))

@@ -119,3 +119,40 @@ def test_framework_context_holds_only_controller_sections() -> None:
     assert set(vars(ctx.profile)) == set(CONTROLLER_SECTIONS)
     for truth in ("tissue", "imaging", "operator", "eye", "loop", "task"):
         assert not hasattr(ctx.profile, truth)
+
+
+def test_a_plugin_composition_of_sources_without_the_locked_methods_steps() -> None:
+    """A ComposedFramework of a plugin's sources that define only ``velocity`` / ``combine`` passes
+    the contract, and its twist is locked (the generic path once called a helper that was gone)."""
+    from pcle_cli.frameworks.compose import AdmittanceLateral, ComposedFramework, OperatorAxial
+
+    class PlainLateral:  # what a plugin writes: no velocity_locked
+        kind = "admittance"
+
+        def reset(self, context, obs):
+            pass
+
+        def velocity(self, obs):
+            return np.array([1e-4, 0.0, 0.0, 0.0, 0.0, 0.3])
+
+    class PlainAxial:  # and no combine_locked
+        kind = "operator"
+
+        def reset(self, context, obs):
+            pass
+
+        def combine(self, obs, xd_lateral):
+            return np.asarray(xd_lateral) + np.array([0.0, 0.0, 0.0, 0.2, 0.0, 0.0]), "operator", {}
+
+    assert not hasattr(PlainLateral, "velocity_locked") and not hasattr(PlainAxial, "combine_locked")
+    for lateral, axial in ((PlainLateral(), PlainAxial()), (PlainLateral(), OperatorAxial()),
+                           (AdmittanceLateral(), PlainAxial())):
+        fw = ComposedFramework("plugin", lateral, axial)
+        check_framework(lambda fw=fw: fw)
+        from pcle_cli.frameworks.base import FrameworkContext
+        from pcle_cli.profile import load_profile
+
+        obs = synthetic_observations(1)[0]
+        fw.reset(FrameworkContext(load_profile(), 0.005, 1 / 60), obs)
+        xd = fw.step(obs).xd_des
+        assert np.all(np.isfinite(xd)) and np.all(xd[3:] == 0.0)  # the default profile locks the orientation

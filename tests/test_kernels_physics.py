@@ -18,7 +18,6 @@ import pybullet as pb
 import pytest
 
 from pcle_cli.profile import RobotConfig, load_profile
-from pcle_cli.sim import robot_kernels as rk
 from pcle_cli.sim import tissue_kernels as tk
 from pcle_cli.sim.robot import SherRobot
 from pcle_cli.sim.tissue import RetinaSurface

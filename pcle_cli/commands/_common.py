@@ -89,6 +89,15 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def format_value(v: Any, digits: int = 4) -> str:
+    """A table cell: ``-`` for ``None``, a float to ``digits`` significant digits, anything else as ``str``."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
 def print_json(payload: dict[str, Any]) -> None:
     """Print one JSON object on stdout (non-finite floats become null)."""
     typer.echo(json.dumps(_jsonable(payload), sort_keys=False))

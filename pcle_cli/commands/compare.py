@@ -9,15 +9,7 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
-from pcle_cli.commands._common import JsonOpt, console, print_json, styled
-
-
-def _value(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
+from pcle_cli.commands._common import JsonOpt, console, format_value, print_json, styled
 
 
 def compare(
@@ -69,7 +61,7 @@ def _print(result: Any) -> None:
         for col in ("key", "a", "b"):
             table.add_column(col)
         for key, (va, vb) in diffs.items():
-            table.add_row(Text(key), Text(_value(va)), Text(_value(vb)))
+            table.add_row(Text(key), Text(format_value(va, 6)), Text(format_value(vb, 6)))
         console.print(table)
     if result.same:
         console.print(styled("the same run: every file but timing.json and environment.json is the same bytes", "green"))

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
-from pcle_cli.commands._common import JsonOpt, console, print_json, styled
+from pcle_cli.commands._common import JsonOpt, console, format_value, print_json, styled
 
 #: Display name, unit and direction of each task metric.
 METRIC_LABELS: dict[str, tuple[str, str]] = {
@@ -34,14 +34,6 @@ METRIC_LABELS: dict[str, tuple[str, str]] = {
 }
 
 
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
 def metrics_table(metrics: dict[str, Any], title: str) -> Table:
     """A rich table of task metrics."""
     table = Table(title=Text(title))  # Text: never read as markup, on any console
@@ -50,7 +42,7 @@ def metrics_table(metrics: dict[str, Any], title: str) -> Table:
     table.add_column("note", style="dim")
     for key, value in metrics.items():
         label, note = METRIC_LABELS.get(key, (key, ""))
-        table.add_row(Text(label), _fmt(value), Text(note))
+        table.add_row(Text(label), format_value(value), Text(note))
     return table
 
 

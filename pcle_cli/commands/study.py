@@ -12,7 +12,7 @@ from rich.text import Text
 from pcle_cli.atomic import check_output_dir
 from pcle_cli.commands._common import (ClusterOpt, ForceOpt, JobsOpt, JsonOpt, ProfileOpt, SchedulerOpt, SetOpt, console,
                                        finite, long_work, print_json, print_missing, resolve_profile,
-                                       runner_from_options, styled)
+                                       runner_from_options)
 from pcle_cli.errors import Interrupted, PcleInputError
 
 SideOpt = Annotated[float | None, typer.Option("--side-mm", help="Triangle side [mm] (default: the profile's 3 mm; >= 0.01).", parser=finite(0.01))]

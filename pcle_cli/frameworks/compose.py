@@ -35,8 +35,20 @@ from pcle_cli.frameworks.base import AxialKind, Command, FrameworkContext, Later
 from pcle_cli.frameworks.compose_kernels import (_admittance_autofocus_tick, _autofocus_tick,
                                                   _teleop_autofocus_tick)
 
-
 _F64 = np.dtype(np.float64)
+
+
+def _lock(xd: np.ndarray, lock_orientation: bool) -> np.ndarray:
+    """``xd`` with its rotational part zeroed when ``lock_orientation`` (a copy then; else ``xd`` itself).
+
+    For sources without ``velocity_locked`` / ``combine_locked`` (a plugin's); the built-in
+    sources lock inside their own methods. It was dropped with the kernels' move to
+    ``compose_kernels.py`` while two callers stayed, so such a source raised ``NameError``.
+    """
+    if lock_orientation:
+        xd = xd.copy()
+        xd[3:] = 0.0
+    return xd
 
 
 # ----------------------------------------------------------------------------- lateral

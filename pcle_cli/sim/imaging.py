@@ -79,9 +79,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:  # the annotations' names only: scipy.sparse is imported where the full core model is built
+    import scipy.sparse as sp
 
 from pcle_cli.profile import ImagingConfig
 from pcle_cli.sim.filters import filter_sparse as _filter_sparse

@@ -109,3 +109,45 @@ def test_the_human_form_names_the_verdict(cli, runs: dict[str, Path]) -> None:
     assert same.exit_code == 0 and "the same run" in same.stdout
     other = cli("compare", str(runs["a"]), str(runs["other"]))
     assert other.exit_code == 1 and "first difference at row" in other.stdout and "different runs" in other.stdout
+
+
+def _fake_study(root: Path, run: Path, out_as_given: str) -> Path:
+    """A study folder as ``pcle study --out OUT`` lays it out, around one real run directory."""
+    shutil.copytree(run, root / "u00" / "cooperative")
+    record = {"label": "u00 cooperative", "run_dir": f"{out_as_given}/u00/cooperative", "seed": 4}
+    (root / "u00" / "cooperative.trial.json").write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    manifest = {"kind": "pcle-study", "users": 1, "records": ["u00/cooperative.trial.json"], "missing": []}
+    (root / "study.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    (root / "timing.json").write_text(json.dumps({"wall_s": len(out_as_given)}) + "\n", encoding="utf-8")
+    return root
+
+
+def test_two_study_folders_under_other_out_paths_are_the_same_study(cli, runs: dict[str, Path], tmp_path: Path) -> None:
+    a = _fake_study(tmp_path / "a", runs["a"], "runs/study")
+    b = _fake_study(tmp_path / "b", runs["again"], str(tmp_path / "elsewhere" / "study"))
+    code, out = _compare(cli, a, b)
+    assert code == 0 and out["kind"] == "study" and out["same"] is True and out["files"] == {}
+    assert out["first_run"] is None and out["study_differing_n"] == 0
+
+
+def test_a_study_that_differs_names_its_files_and_its_first_run(cli, runs: dict[str, Path], tmp_path: Path) -> None:
+    a = _fake_study(tmp_path / "a", runs["a"], "s")
+    b = _fake_study(tmp_path / "b", runs["other"], "s")  # another seed's run inside
+    manifest = json.loads((b / "study.json").read_text(encoding="utf-8"))
+    manifest["users"] = 2
+    (b / "study.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    code, out = _compare(cli, a, b)
+    assert code == 1 and out["same"] is False
+    assert out["files"]["u00/cooperative/trajectory.csv"] == "different" and out["files"]["study.json"] == "different"
+    assert out["first_run"]["b"].endswith("u00/cooperative") and out["first_run"]["same"] is False
+    assert out["study"] == {"users": [1, 2]}
+    human = cli("compare", str(a), str(b))
+    assert human.exit_code == 1 and "the first run directory that differs" in human.stdout
+
+
+def test_a_run_against_a_study_is_refused_in_one_line(cli, runs: dict[str, Path], tmp_path: Path) -> None:
+    study = _fake_study(tmp_path / "s", runs["a"], "s")
+    res = cli("compare", str(runs["a"]), str(study))
+    assert res.exit_code == 2
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "is a study folder" in lines[0]

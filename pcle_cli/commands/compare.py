@@ -10,28 +10,62 @@ from rich.table import Table
 from rich.text import Text
 
 from pcle_cli.commands._common import JsonOpt, console, format_value, print_json, styled
+from pcle_cli.errors import PcleInputError
 
 
 def compare(
-    run_a: Annotated[Path, typer.Argument(help="A run directory written by 'pcle run' (or a study's).")],
-    run_b: Annotated[Path, typer.Argument(help="The run directory to hold against RUN_A.")],
+    run_a: Annotated[Path, typer.Argument(help="A run directory written by 'pcle run', or a study folder ('pcle study --out').")],
+    run_b: Annotated[Path, typer.Argument(help="The run directory (or study folder) to hold against RUN_A.")],
     json_out: JsonOpt = False,
 ) -> None:
-    """Compare two run directories file by file: exit 0 when they are the same run, 1 when they differ.
+    """Compare two run directories (or two study folders) file by file: exit 0 when the same, 1 when they differ.
 
-    timing.json and environment.json (when and where a run was made) are listed but do not count.
-    For differing runs it shows where the trajectory and the frame table part, which task metrics
-    moved, and what differs between the two environments (docs/determinism.md).
+    timing.json and environment.json (when and where a run was made) do not count. For differing
+    runs it shows where the trajectory and the frame table part, which task metrics moved, and
+    what differs between the two environments; for studies, the files that differ and the first
+    run directory that does, in full (docs/determinism.md).
     """
+    from pcle_cli.studies.study_compare import compare_studies, is_study_folder
     from pcle_cli.trial.run_compare import compare_runs
 
-    result = compare_runs(run_a, run_b)
+    studies = is_study_folder(run_a), is_study_folder(run_b)
+    if studies[0] != studies[1]:
+        study, other = (run_a, run_b) if studies[0] else (run_b, run_a)
+        raise PcleInputError(f"{study} is a study folder and {other} is not; compare two run directories "
+                             "or two study folders")
+    result = compare_studies(run_a, run_b) if studies[0] else compare_runs(run_a, run_b)
     if json_out:
         print_json(result.to_json())
+    elif studies[0]:
+        _print_study(result)
     else:
         _print(result)
     if not result.same:
         raise typer.Exit(1)
+
+
+def _print_study(result: Any) -> None:
+    console.print(Text(f"pcle compare: study {result.a} against {result.b}: {result.files_n} files "
+                       "(timing.json and environment.json left out)"))
+    if result.files:
+        table = Table(title=Text(f"{len(result.files)} file(s) not the same"), title_justify="left")
+        table.add_column("file")
+        table.add_column("state")
+        for name, state in list(result.files.items())[:40]:
+            table.add_row(Text(name), styled(state, "red"))
+        console.print(table)
+        if len(result.files) > 40:
+            console.print(Text(f"... and {len(result.files) - 40} more (--json lists them all)"))
+    if result.study_differing_n:
+        console.print(Text(f"study.json: {result.study_differing_n} value(s) differ, e.g. "
+                           + ", ".join(list(result.study)[:6])))
+    if result.first_run is not None:
+        console.print(Text(f"the first run directory that differs, in full: {result.first_run.a.name}"))
+        _print(result.first_run)
+    elif result.same:
+        console.print(styled("the same study: every file but timing.json and environment.json is the same bytes", "green"))
+    else:
+        console.print(styled("different studies", "red"))
 
 
 def _print(result: Any) -> None:

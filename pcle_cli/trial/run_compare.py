@@ -133,7 +133,9 @@ def _leaves(obj: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: obj}
 
 
-def _json_differences(a: Any, b: Any) -> tuple[dict[str, tuple[Any, Any]], int]:
+def json_differences(a: Any, b: Any) -> tuple[dict[str, tuple[Any, Any]], int]:
+    """The dotted keys whose leaves differ between JSON values ``a`` and ``b`` (the first
+    :data:`MAX_LISTED`, as ``(a's, b's)``, ``None`` for a missing side) and how many there are."""
     la, lb = _leaves(a), _leaves(b)
     keys = [k for k in sorted(set(la) | set(lb)) if la.get(k, _MISSING) != lb.get(k, _MISSING)]
     listed = {k: (la.get(k), lb.get(k)) for k in keys[:MAX_LISTED]}
@@ -167,6 +169,6 @@ def compare_runs(a: str | Path, b: str | Path) -> RunComparison:
     files = _file_states(run_a.path, run_b.path)
     tables = tuple(t for t in (_table_difference("trajectory.csv", run_a.traj, run_b.traj),
                                _table_difference("frames.csv", run_a.frames, run_b.frames)) if t is not None)
-    summary, summary_n = _json_differences(run_a.summary, run_b.summary)
-    env, env_n = _json_differences(_environment(run_a.path), _environment(run_b.path))
+    summary, summary_n = json_differences(run_a.summary, run_b.summary)
+    env, env_n = json_differences(_environment(run_a.path), _environment(run_b.path))
     return RunComparison(run_a.path, run_b.path, files, tables, summary, summary_n, env, env_n)

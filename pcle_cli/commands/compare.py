@@ -20,10 +20,7 @@ def compare(
 ) -> None:
     """Compare two run directories (or two study folders) file by file: exit 0 when the same, 1 when they differ.
 
-    timing.json and environment.json (when and where a run was made) do not count. For differing
-    runs it shows where the trajectory and the frame table part, which task metrics moved, and
-    what differs between the two environments; for studies, the files that differ and the first
-    run directory that does, in full (docs/determinism.md).
+    timing.json and environment.json (when and where a run was made) do not count. For differing runs it shows where the trajectory and the frame table part, which task metrics moved, and what differs between the two environments; for studies, the files that differ and the first run directory that does, in full (docs/determinism.md).
     """
     from pcle_cli.studies.study_compare import compare_studies, is_study_folder
     from pcle_cli.trial.run_compare import compare_runs

@@ -41,6 +41,7 @@ def test_the_same_seed_is_the_same_run(cli, runs: dict[str, Path]) -> None:
     assert out["compared_without"] == list(UNREPRODUCIBLE_FILES)
     assert {n for n, s in out["files"].items() if s != "same"} <= {"timing.json"}
     assert out["tables"] == [] and out["summary_differing_n"] == 0 and out["environment_differing_n"] == 0
+    assert out["first_event"] is None
 
 
 def test_another_seed_parts_at_its_first_row_and_names_what_moved(cli, runs: dict[str, Path]) -> None:
@@ -49,6 +50,18 @@ def test_another_seed_parts_at_its_first_row_and_names_what_moved(cli, runs: dic
     assert out["files"]["trajectory.csv"] == "different" and out["files"]["summary.json"] == "different"
     assert {t["file"] for t in out["tables"]} == {"trajectory.csv", "frames.csv"}
     assert out["summary"]["seed"] == [4, 5]
+
+
+def test_the_first_event_that_differs_is_named(runs: dict[str, Path], tmp_path: Path) -> None:
+    b = _copy(runs["a"], tmp_path / "b")
+    events = [json.loads(line) for line in (b / "events.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert len(events) >= 2
+    changed = dict(events[1], t_s=events[1]["t_s"] + 0.5)
+    (b / "events.jsonl").write_text("".join(json.dumps(e, sort_keys=True) + "\n" for e in (events[0], changed)),
+                                    encoding="utf-8")
+    result = compare_runs(runs["a"], b)
+    assert not result.same and result.files["events.jsonl"] == "different"
+    assert result.first_event == (1, events[1], changed)
 
 
 def _copy(src: Path, dst: Path) -> Path:

@@ -65,6 +65,13 @@ def _print_study(result: Any) -> None:
         console.print(styled("different studies", "red"))
 
 
+def _event(e: dict[str, Any] | None) -> str:
+    if e is None:
+        return "(no more events)"
+    rest = ", ".join(f"{k}={format_value(v, 6)}" for k, v in e.items() if k not in ("t_s", "kind"))
+    return f"t = {format_value(e.get('t_s'), 6)} s {e.get('kind')}" + (f" ({rest})" if rest else "")
+
+
 def _print(result: Any) -> None:
     from pcle_cli.trial.recorder import UNREPRODUCIBLE_FILES
 
@@ -83,6 +90,9 @@ def _print(result: Any) -> None:
         if t.max_abs_diff:
             worst = ", ".join(f"{c} {v:.3g}" for c, v in list(t.max_abs_diff.items())[:8])
             console.print(Text(f"  largest |b - a|: {worst}"))
+    if result.first_event is not None:
+        i, ea, eb = result.first_event
+        console.print(Text(f"events.jsonl: first difference at event {i}: a {_event(ea)}; b {_event(eb)}"))
     for title, diffs, n in (("summary.json", result.summary, result.summary_differing_n),
                             ("environment.json", result.environment, result.environment_differing_n)):
         if not n:

@@ -6,7 +6,8 @@ runs differ, three questions follow, and :func:`compare_runs` answers each:
 
 - which files differ;
 - where the recorded tables part: the first trajectory row and frame that differ, their
-  time, and the largest difference of each column up to the end of the shorter table;
+  time, and the largest difference of each column up to the end of the shorter table; and the
+  first event (mode change, safety transition, fault) that the two logs do not share;
 - which task metrics moved, and what differs between the two ``environment.json`` files, which
   is where a difference between machines usually comes from.
 """
@@ -60,6 +61,9 @@ class RunComparison:
     #: Dotted keys of ``environment.json`` that differ (``None``: the key is missing on that side).
     environment: dict[str, tuple[Any, Any]]
     environment_differing_n: int
+    #: The first event of ``events.jsonl`` that is not the same in both: ``(index, a's, b's)``
+    #: (``None`` for a log that ended), or ``None`` when the logs are equal.
+    first_event: tuple[int, dict[str, Any] | None, dict[str, Any] | None] | None = None
 
     @property
     def same(self) -> bool:
@@ -79,6 +83,8 @@ class RunComparison:
             "summary_differing_n": self.summary_differing_n,
             "environment": {k: list(v) for k, v in self.environment.items()},
             "environment_differing_n": self.environment_differing_n,
+            "first_event": None if self.first_event is None else {
+                "index": self.first_event[0], "a": self.first_event[1], "b": self.first_event[2]},
         }
 
 
@@ -122,6 +128,15 @@ def _table_difference(name: str, ta: dict[str, np.ndarray], tb: dict[str, np.nda
     first_t = float(t_a[first]) if t_a is not None and first < n_a else None
     ordered = dict(sorted(worst.items(), key=lambda kv: -kv[1]))
     return TableDifference(name, n_a, n_b, first, first_t, int(differ.sum()), ordered)
+
+
+def _first_event(ea: list[dict[str, Any]], eb: list[dict[str, Any]]) -> tuple[int, Any, Any] | None:
+    for i in range(max(len(ea), len(eb))):
+        x = ea[i] if i < len(ea) else None
+        y = eb[i] if i < len(eb) else None
+        if x != y:
+            return i, x, y
+    return None
 
 
 def _leaves(obj: Any, prefix: str = "") -> dict[str, Any]:
@@ -171,4 +186,5 @@ def compare_runs(a: str | Path, b: str | Path) -> RunComparison:
                                _table_difference("frames.csv", run_a.frames, run_b.frames)) if t is not None)
     summary, summary_n = json_differences(run_a.summary, run_b.summary)
     env, env_n = json_differences(_environment(run_a.path), _environment(run_b.path))
-    return RunComparison(run_a.path, run_b.path, files, tables, summary, summary_n, env, env_n)
+    return RunComparison(run_a.path, run_b.path, files, tables, summary, summary_n, env, env_n,
+                         _first_event(run_a.events, run_b.events))

@@ -114,9 +114,9 @@ def _table_difference(name: str, ta: dict[str, np.ndarray], tb: dict[str, np.nda
     worst: dict[str, float] = {}
     for c in cols:
         x, y = ta[c][:n], tb[c][:n]
-        both_nan = np.isnan(x) & np.isnan(y)
-        # the bytes of -0.0 and 0.0 differ in the CSV, so sign counts here too
-        d = ~both_nan & ((x != y) | (np.signbit(x) != np.signbit(y)))
+        # NaN equals NaN here, as "nan" does in the file; a zero's sign does not count (the CSV
+        # writes -0.0 as 0, so a table read back holds none)
+        d = (x != y) & ~(np.isnan(x) & np.isnan(y))
         if d.any():
             differ |= d
             gap = np.where(np.isnan(x) != np.isnan(y), np.inf, np.abs(y - x))[d]

@@ -85,6 +85,13 @@ def _same_but_location(x: bytes, y: bytes, prefix_x: str, prefix_y: str) -> bool
 def compare_studies(a: str | Path, b: str | Path) -> StudyComparison:
     """Compare two study folders: every file (but timing.json and environment.json) and their manifests."""
     a, b = Path(a), Path(b)
+    manifests = []  # read first: a damaged manifest is refused before the files are read
+    for root in (a, b):
+        try:
+            doc = json.loads((root / MANIFEST).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise RunDirectoryError(f"{root / MANIFEST}: cannot read it ({exc}); the study folder is damaged") from None
+        manifests.append({k: v for k, v in doc.items() if k != "timing"} if isinstance(doc, dict) else doc)
 
     def tree(root: Path) -> dict[str, Path]:
         return {p.relative_to(root).as_posix(): p for p in sorted(root.rglob("*"))
@@ -108,12 +115,5 @@ def compare_studies(a: str | Path, b: str | Path) -> StudyComparison:
         if (run_a / "COMPLETE").is_file() and (run_b / "COMPLETE").is_file():
             first_run = compare_runs(run_a, run_b)
             break
-    manifests = []
-    for root in (a, b):
-        try:
-            doc = json.loads((root / MANIFEST).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise RunDirectoryError(f"{root / MANIFEST}: cannot read it ({exc}); the study folder is damaged") from None
-        manifests.append({k: v for k, v in doc.items() if k != "timing"} if isinstance(doc, dict) else doc)
     study, study_n = json_differences(*manifests)
     return StudyComparison(a, b, files, len(set(ta) | set(tb)), first_run, study, study_n)

@@ -164,3 +164,13 @@ def test_a_run_against_a_study_is_refused_in_one_line(cli, runs: dict[str, Path]
     assert res.exit_code == 2
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "is a study folder" in lines[0]
+
+
+def test_a_damaged_study_manifest_is_refused_in_one_line(cli, runs: dict[str, Path], tmp_path: Path) -> None:
+    a = _fake_study(tmp_path / "a", runs["a"], "s")
+    b = _fake_study(tmp_path / "b", runs["a"], "s")
+    (b / "study.json").write_text("{", encoding="utf-8")
+    res = cli("compare", str(a), str(b))
+    assert res.exit_code == 2
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "study.json" in lines[0] and "damaged" in lines[0]

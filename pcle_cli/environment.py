@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-#: Distributions whose versions a run's numbers can depend on (``None`` when not installed).
+#: Distributions whose versions a run's numbers can depend on (those not installed are left out).
 PACKAGES: tuple[str, ...] = ("pcle", "numpy", "scipy", "numba", "llvmlite", "opencv-python-headless",
                              "opencv-python", "pybullet", "daqp", "qpsolvers", "statsmodels", "pydantic", "pyyaml")
 
@@ -33,7 +33,8 @@ PACKAGES: tuple[str, ...] = ("pcle", "numpy", "scipy", "numba", "llvmlite", "ope
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo`` on Linux, else what :mod:`platform` knows).
 
-    ``platform.processor()`` is asked only off Linux: there it runs ``uname -p`` (about 9 ms).
+    ``platform.processor()`` is asked only when ``/proc/cpuinfo`` names no model: on Linux it runs
+    ``uname -p`` (about 9 ms). No host name, user or path is recorded.
     """
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:

@@ -19,7 +19,7 @@ from typing import Any
 from pcle_cli.errors import RunDirectoryError
 from pcle_cli.studies.study import MANIFEST
 from pcle_cli.trial.recorder import UNREPRODUCIBLE_FILES
-from pcle_cli.trial.run_compare import RunComparison, compare_runs, json_differences
+from pcle_cli.trial.run_compare import RunComparison, compare_runs, file_states, json_differences
 
 
 @dataclass(frozen=True)
@@ -99,16 +99,9 @@ def compare_studies(a: str | Path, b: str | Path) -> StudyComparison:
 
     ta, tb = tree(a), tree(b)
     prefix_a, prefix_b = _out_prefix(a), _out_prefix(b)
-    files: dict[str, str] = {}
-    for name in sorted(set(ta) | set(tb)):
-        if name not in tb:
-            files[name] = "only in a"
-        elif name not in ta:
-            files[name] = "only in b"
-        else:
-            x, y = ta[name].read_bytes(), tb[name].read_bytes()
-            if x != y and not (name.endswith(".json") and _same_but_location(x, y, prefix_a, prefix_b)):
-                files[name] = "different"
+    states = file_states(ta, tb, lambda name, x, y: name.endswith(".json")
+                         and _same_but_location(x, y, prefix_a, prefix_b))
+    files = {name: state for name, state in states.items() if state != "same"}
     first_run = None
     for name in files:
         run_a, run_b = (a / name).parent, (b / name).parent
@@ -116,4 +109,4 @@ def compare_studies(a: str | Path, b: str | Path) -> StudyComparison:
             first_run = compare_runs(run_a, run_b)
             break
     study, study_n = json_differences(*manifests)
-    return StudyComparison(a, b, files, len(set(ta) | set(tb)), first_run, study, study_n)
+    return StudyComparison(a, b, files, len(states), first_run, study, study_n)

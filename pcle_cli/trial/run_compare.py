@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -92,17 +93,21 @@ def _json_float(v: float) -> float | str:
     return v if math.isfinite(v) else str(v)  # JSON has no inf
 
 
-def _file_states(a: Path, b: Path) -> dict[str, str]:
-    names_a = {p.name for p in a.iterdir() if p.is_file()}
-    names_b = {p.name for p in b.iterdir() if p.is_file()}
+def file_states(files_a: dict[str, Path], files_b: dict[str, Path],
+                equal: Callable[[str, bytes, bytes], bool] | None = None) -> dict[str, str]:
+    """Each name of either side: ``same``, ``different``, ``only in a`` or ``only in b``.
+
+    Two files are the same when their bytes are, or when ``equal(name, a's bytes, b's bytes)`` says so.
+    """
     out: dict[str, str] = {}
-    for name in sorted(names_a | names_b):
-        if name not in names_b:
+    for name in sorted(set(files_a) | set(files_b)):
+        if name not in files_b:
             out[name] = "only in a"
-        elif name not in names_a:
+        elif name not in files_a:
             out[name] = "only in b"
         else:
-            out[name] = "same" if (a / name).read_bytes() == (b / name).read_bytes() else "different"
+            x, y = files_a[name].read_bytes(), files_b[name].read_bytes()
+            out[name] = "same" if x == y or (equal is not None and equal(name, x, y)) else "different"
     return out
 
 
@@ -181,7 +186,8 @@ def compare_runs(a: str | Path, b: str | Path) -> RunComparison:
     """
     run_a: RunData = read_run(a)
     run_b: RunData = read_run(b)
-    files = _file_states(run_a.path, run_b.path)
+    files = file_states({p.name: p for p in run_a.path.iterdir() if p.is_file()},
+                        {p.name: p for p in run_b.path.iterdir() if p.is_file()})
     tables = tuple(t for t in (_table_difference("trajectory.csv", run_a.traj, run_b.traj),
                                _table_difference("frames.csv", run_a.frames, run_b.frames)) if t is not None)
     summary, summary_n = json_differences(run_a.summary, run_b.summary)

@@ -232,27 +232,48 @@ def joint_limits(cand, use_cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, o
 
 
 @kernel
-def frame_statistics(flat: np.ndarray, level: float, out: np.ndarray) -> None:
-    """One pass over a frame's pixels (1-D float32): the image guards' statistics and the mean.
+def frame_statistics(img: np.ndarray, level: float, cols: np.ndarray, out: np.ndarray) -> None:
+    """One pass over a frame's pixels (2-D float32, C-contiguous): the image guards' statistics and the mean.
 
-    ``out`` (4,) gets ``[sum, sum of squares, min, count of pixels >= level]``,
-    sums in float64 in index order (``sum`` is non-finite whenever a pixel is). Replaces four
-    NumPy passes (:func:`pcle_cli.control.safety._frame_sum`, ``np.count_nonzero``, ``min``,
-    the dot of :func:`~pcle_cli.control.safety._std_below`) and the recorder's ``img.mean()``.
+    ``out`` (4,) gets ``[sum, sum of squares, min, count of pixels >= level]``, the sums in
+    float64 (``sum`` is non-finite whenever a pixel is). ``cols`` (4, width) is scratch: each
+    column's sums are accumulated down the rows, so the inner loop runs across a row with
+    independent accumulators and vectorises, and the column sums are then added in column order.
+    (Until issue 15's tenth round the sums ran in index order through one accumulator, whose
+    add-to-add latency bound the kernel: 39 against 16 us on a 181 x 181 frame. The sum's last
+    bits differ between the two orders; both are within the bound :func:`~pcle_cli.control.safety._std_below`
+    assumes, which holds for any order.) Replaces four NumPy passes
+    (:func:`pcle_cli.control.safety._frame_sum`, ``np.count_nonzero``, ``min``, the dot of
+    :func:`~pcle_cli.control.safety._std_below`) and the recorder's ``img.mean()``.
     """
-    s1 = 0.0
-    s2 = 0.0
-    lo = np.inf
-    count = 0
-    for i in range(flat.shape[0]):
-        x = np.float64(flat[i])
-        s1 += x
-        s2 += x * x
-        if x < lo:
-            lo = x
-        if x >= level:
-            count += 1
-    out[0] = s1
-    out[1] = s2
-    out[2] = lo
+    h, w = img.shape
+    s1 = cols[0]
+    s2 = cols[1]
+    lo = cols[2]
+    at = cols[3]
+    for j in range(w):
+        s1[j] = 0.0
+        s2[j] = 0.0
+        lo[j] = np.inf
+        at[j] = 0.0
+    for i in range(h):
+        row = img[i]
+        for j in range(w):
+            x = np.float64(row[j])
+            s1[j] += x
+            s2[j] += x * x
+            lo[j] = x if x < lo[j] else lo[j]
+            at[j] += 1.0 if x >= level else 0.0
+    t1 = 0.0
+    t2 = 0.0
+    m = np.inf
+    count = 0.0
+    for j in range(w):
+        t1 += s1[j]
+        t2 += s2[j]
+        m = lo[j] if lo[j] < m else m
+        count += at[j]
+    out[0] = t1
+    out[1] = t2
+    out[2] = m
     out[3] = count

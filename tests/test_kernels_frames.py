@@ -183,3 +183,28 @@ def test_edge_width_kernel_matches_the_run_search(dtype: type) -> None:
         assert rows.size == int(keep.sum()) > 500 and widths.dtype == np.float64
         np.testing.assert_array_equal(widths, _edge_widths_numpy(img, rows, cols, gx[rows, cols]))
         assert widths.max() >= 5
+
+
+def test_edge_search_kernel_finds_the_nonzero_pixels_in_their_order() -> None:
+    """``edge_widths``' one-pass kernel: np.nonzero's pixels (row-major) with g_x != 0, NaN kept, widths as the walks."""
+    from pcle_cli.focus.metrics import _walk_widths, canny_vertical_edges, edge_widths
+
+    rng = np.random.default_rng(5)
+    img = cv2.GaussianBlur(rng.random((64, 81), dtype=np.float32), (0, 0), 1.2)
+    edges, gx = canny_vertical_edges(img)
+    edges = edges | (rng.random(img.shape) < 0.1)
+    gx = gx.copy()
+    gx[::4] = 0.0  # pixels without a gradient are left out
+    gx[3, 7], edges[3, 7] = np.nan, True  # a NaN gradient is kept (it is not zero) and walks down
+    rows, cols, widths = edge_widths(img, edges, gx)
+    r0, c0 = np.nonzero(edges)
+    keep = gx[r0, c0] != 0
+    np.testing.assert_array_equal(rows, r0[keep])
+    np.testing.assert_array_equal(cols, c0[keep])
+    assert rows.dtype == r0.dtype and (3 * 81 + 7) in (rows * 81 + cols)
+    expect = np.zeros(rows.size)
+    _walk_widths(img, rows, cols, gx[rows, cols] > 0, expect)
+    np.testing.assert_array_equal(widths, expect)
+    # a Fortran-ordered mask and gradient give the same answer
+    f_rows, f_cols, f_widths = edge_widths(img, np.asfortranarray(edges), np.asfortranarray(gx))
+    assert np.array_equal(f_rows, rows) and np.array_equal(f_cols, cols) and np.array_equal(f_widths, widths)

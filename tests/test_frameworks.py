@@ -68,6 +68,24 @@ def test_observation_fields_are_pinned() -> None:
     assert obs.tip_force_n is None  # no tip force sensor unless one is fitted
 
 
+def test_fast_observation_is_the_dataclass_instance() -> None:
+    """``observation(...)`` (the loop's constructor) builds what ``Observation(...)`` builds, field for field."""
+    import inspect
+
+    from pcle_cli.control.observation import observation
+
+    assert tuple(inspect.signature(observation).parameters) == OBSERVATION_FIELDS
+    values = dict(t_s=0.25, q=np.arange(5.0), qd=np.ones(5), tip_p=np.zeros(3), tip_R=np.eye(3),
+                  wrench_ee=np.zeros(6), wrench_t_s=0.2, mtm_p=np.ones(3), mtm_R=np.eye(3), mtm_v=None, mtm_t_s=0.1,
+                  pedal=True, frame=None, frame_t_s=0.15, frame_index=9, frame_cr=0.4, tip_force_n=np.ones(3))
+    ref, fast = Observation(**values), observation(*values.values())
+    assert type(fast) is Observation and list(vars(fast)) == list(vars(ref)) == list(OBSERVATION_FIELDS)
+    assert all(getattr(fast, k) is v for k, v in values.items())
+    assert repr(fast) == repr(ref)
+    with pytest.raises(AttributeError):  # still frozen
+        fast.t_s = 1.0  # type: ignore[misc]
+
+
 @pytest.mark.parametrize("name", BUILT_INS)
 def test_framework_refuses_the_truth_object(name: str) -> None:
     from types import SimpleNamespace

@@ -63,6 +63,10 @@ class QPSolution:
     solve_time_s: float
 
 
+_new_object = object.__new__
+_set_attribute = object.__setattr__
+
+
 class VelocityQP:
     """Joint-velocity QP with joint position and velocity limits.
 
@@ -180,7 +184,10 @@ class VelocityQP:
                                          self._P, self._c, self._box, qd, True, _PRIMAL_TOL, _DUAL_TOL,
                                          _MAX_ITER, _BOX_TOL)
             if code == 0:  # _k.OK
-                return QPSolution(True, qd.copy(), "optimal", time.perf_counter() - t0)
+                sol = _new_object(QPSolution)  # QPSolution(True, ...) without the frozen per-field setattr
+                _set_attribute(sol, "__dict__", {"found": True, "qd": qd.copy(), "status": "optimal",
+                                                 "solve_time_s": time.perf_counter() - t0})
+                return sol
             return self._solve_general(J, xd_des, q, None, t0)
         return self._solve_general(J, xd_des, q, weights, t0)
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from pcle_cli.control.admittance import admittance_velocity
 from pcle_cli.control.hybrid import hybrid_twist
+from pcle_cli.control.observation import command
 from pcle_cli.control.teleop import TeleopMapping, desired_velocity
 from pcle_cli.focus.prior_focus import make_axial_controller
 from pcle_cli.focus.step_judge import _STATUS as _GATE_STATUS
@@ -344,7 +345,7 @@ class ComposedFramework:
             if done is not None:
                 return done
         xd, mode, info = self._combine(obs, self._lateral_velocity(obs, lock), lock)
-        return Command(xd_des=xd, axial_mode=mode, info=info)
+        return command(xd, mode, info)
 
     def _teleop_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
         """A hybrid-teleop tick: one kernel between decisions (the decision on a new frame in Python).
@@ -405,11 +406,11 @@ class ComposedFramework:
         gate._settle(tick, self._scratch.item(4))
         if new_frame:
             xd, mode, info = ax._after_track(obs, self._scratch[5:8].copy(), out, lock, True)
-            return Command(xd_des=xd, axial_mode=mode, info=info)
+            return command(xd, mode, info)
         if not hybrid:
-            return Command(xd_des=out, axial_mode="operator", info=ax.info)
+            return command(out, "operator", ax.info)
         ax.axial_speed_m_s = gate.velocity()
-        return Command(xd_des=out, axial_mode=ax.mode, info=ax.info)
+        return command(out, ax.mode, ax.info)
 
     def _admittance_autofocus_step(self, obs: Observation, lock: bool) -> Command | None:
         """A hybrid-cooperative tick: one kernel between decisions (the decision on a new frame in Python).

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from pcle_cli.control.observation import observation
 from pcle_cli.control.qp import VelocityQP
 from pcle_cli.control.safety import SafetyLimits, SafetyMonitor
 from pcle_cli.profile.faults import parse_faults
@@ -327,13 +328,9 @@ class Trial:
         mtm_p, arrived = self.injector.mtm(self.time_s, mtm_p)
         if arrived:
             self.mtm_p, self.mtm_t_s = mtm_p, self.time_s
-        return Observation(
-            t_s=self.time_s, q=robot.q(), qd=robot.qd(), tip_p=p, tip_R=r,
-            wrench_ee=self.wrench, wrench_t_s=self.wrench_t_s,
-            mtm_p=self.mtm_p, mtm_R=mtm_r, mtm_v=mtm_v, mtm_t_s=self.mtm_t_s, pedal=self.device.pedal,
-            frame=self.frame, frame_t_s=self.frame_t_s, frame_index=self.frame_index, frame_cr=self.frame_cr,
-            tip_force_n=self.world.tip_force_reading(),
-        )
+        return observation(self.time_s, robot.q(), robot.qd(), p, r, self.wrench, self.wrench_t_s, self.mtm_p, mtm_r,
+                           mtm_v, self.mtm_t_s, self.device.pedal, self.frame, self.frame_t_s, self.frame_index,
+                           self.frame_cr, self.world.tip_force_reading())
 
     def _control_tick(self) -> None:
         t = self.time_s

@@ -128,64 +128,49 @@ def _edge_widths(img: np.ndarray, mask: np.ndarray, gx: np.ndarray, rows: np.nda
             g = row_g[c]
             if g == 0:
                 continue
-            n = 0
-            if g > 0:
-                j = c
-                while j < w - 1 and row[j + 1] - row[j] > 0:
-                    n += 1
-                    j += 1
-                j = c - 1
-                while j >= 0 and row[j + 1] - row[j] > 0:
-                    n += 1
-                    j -= 1
-            else:
-                j = c
-                while j < w - 1 and row[j + 1] - row[j] < 0:
-                    n += 1
-                    j += 1
-                j = c - 1
-                while j >= 0 and row[j + 1] - row[j] < 0:
-                    n += 1
-                    j -= 1
             rows[k] = r
             cols[k] = c
-            widths[k] = n
+            widths[k] = _width_at(row, c, g > 0)
             k += 1
     return k
 
 
 @kernel
+def _width_at(row: np.ndarray, c: int, up: bool) -> int:  # pragma: no cover - compiled
+    """The run of rising (``up``) or falling steps ``row[j + 1] - row[j]`` through column ``c``.
+
+    Right: j = c, c + 1, ... while the steps rise (fall) strictly; left: the same for j = c - 1,
+    c - 2, ...; the width is the two runs together.
+    """
+    w = row.shape[0]
+    n = 0
+    if up:
+        j = c
+        while j < w - 1 and row[j + 1] - row[j] > 0:
+            n += 1
+            j += 1
+        j = c - 1
+        while j >= 0 and row[j + 1] - row[j] > 0:
+            n += 1
+            j -= 1
+    else:
+        j = c
+        while j < w - 1 and row[j + 1] - row[j] < 0:
+            n += 1
+            j += 1
+        j = c - 1
+        while j >= 0 and row[j + 1] - row[j] < 0:
+            n += 1
+            j -= 1
+    return n
+
+
+@kernel
 def _walk_widths(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, up: np.ndarray,
                  widths: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Fill ``widths[q]``: the run of rising (``up[q]``) or falling steps through pixel q.
-
-    Right: the steps ``img[r, j + 1] - img[r, j]`` for j = c, c + 1, ... while they rise
-    (fall) strictly; left: the same for j = c - 1, c - 2, ...; width = right + left.
-    """
-    w = img.shape[1]
+    """Fill ``widths[q]``: :func:`_width_at` of pixel q (``up[q]``: rising)."""
     for q in range(rows.size):
-        row = img[rows[q]]
-        c = cols[q]
-        n = 0
-        if up[q]:
-            j = c
-            while j < w - 1 and row[j + 1] - row[j] > 0:
-                n += 1
-                j += 1
-            j = c - 1
-            while j >= 0 and row[j + 1] - row[j] > 0:
-                n += 1
-                j -= 1
-        else:
-            j = c
-            while j < w - 1 and row[j + 1] - row[j] < 0:
-                n += 1
-                j += 1
-            j = c - 1
-            while j >= 0 and row[j + 1] - row[j] < 0:
-                n += 1
-                j -= 1
-        widths[q] = n
+        widths[q] = _width_at(img[rows[q]], cols[q], up[q])
 
 
 # --- the metrics ------------------------------------------------------------------------

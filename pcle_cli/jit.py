@@ -51,6 +51,7 @@ KERNEL_MODULES: tuple[str, ...] = (
     "focus.cr", "focus.metrics", "focus.step_judge", "frameworks.compose_kernels",
     "operator.model", "operator.path", "operator.perception", "operator.tremor", "operator.vision",
     "sim.mtm_kernels", "sim.output_grid", "sim.robot_kernels", "sim.tissue_kernels", "trial.devices_kernels",
+    "trial.velocity_chain",
     "jit",
 )
 

@@ -239,7 +239,6 @@ def test_exact_stepping_agrees_with_pybullet_over_a_whole_trial() -> None:
     the motor path, and the two trials then differ by that step, which says nothing about the
     stepping itself."""
     from pcle_cli.profile import load_profile
-    from pcle_cli.sim.robot import SherRobot
     from pcle_cli.sim.world import World
     from pcle_cli.trial.loop import Trial, TrialOptions
 
@@ -247,20 +246,20 @@ def test_exact_stepping_agrees_with_pybullet_over_a_whole_trial() -> None:
     prof = load_profile("default", {**over, "robot": {"stepping": "pybullet"}})
     commands: dict[int, np.ndarray] = {}
     trial = Trial(prof, TrialOptions(framework="hybrid-teleop", seed=0, duration_s=30.0))
-    original = SherRobot.set_joint_targets
     try:
         robot = trial.world.robot
+        control_tick = trial._control_tick
 
-        def record(self: SherRobot, q_des) -> None:
-            if self is robot:
-                commands[trial.world.tick] = np.array(q_des, dtype=float)
-            original(self, q_des)
+        def record() -> None:
+            # every control tick sends a target (set_joint_targets, or the velocity chain's kernel):
+            # the clipped target it left is the command (clipping it again changes nothing)
+            control_tick()
+            commands[trial.world.tick] = robot.q_target()
 
-        SherRobot.set_joint_targets = record  # type: ignore[method-assign]
+        trial._control_tick = record  # type: ignore[method-assign]
         assert trial.run().done
         n_ticks = trial.world.tick
     finally:
-        SherRobot.set_joint_targets = original  # type: ignore[method-assign]
         trial.close()
     assert len(commands) > 1000
     q: dict[str, np.ndarray] = {}

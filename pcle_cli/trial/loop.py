@@ -53,6 +53,7 @@ from pcle_cli.profile import Profile
 from pcle_cli.trial.recorder import AXIAL_MODES, Recorder
 from pcle_cli.sim.world import World
 from pcle_cli.trial.task_metrics import TaskMetrics, contact_summary, metrics_of_columns
+from pcle_cli.trial.velocity_chain import velocity_chain
 
 @dataclass(frozen=True)
 class LoopRates:
@@ -361,19 +362,27 @@ class Trial:
         if mode != self.last_mode:
             self.recorder.event(t, "axial_mode", mode=mode, cr=round(self.frame_cr, 4))
             self.last_mode = mode
-        xd = self.monitor.command(obs, None if cmd is None else cmd.xd_des, mode)
-        if self.framework.lateral == "hand":
-            qd = np.zeros(5)  # freehand: the device already put the probe at the hand
+        hand = self.framework.lateral == "hand"
+        qp_fails = not hand and self.injector.qp_fails(t)
+        # a quiet tick's guards, QP, limits and target in one call (None: the methods below)
+        chained = None if cmd is None or hand or qp_fails else velocity_chain(self.monitor, self.qp, robot, obs,
+                                                                              cmd.xd_des, mode)
+        if chained is not None:
+            xd, qd = chained
         else:
-            if self.injector.qp_fails(t):
-                found, qd_qp, status = False, None, "injected qp-fail"
+            xd = self.monitor.command(obs, None if cmd is None else cmd.xd_des, mode)
+            if hand:
+                qd = np.zeros(5)  # freehand: the device already put the probe at the hand
             else:
-                sol = self.qp.solve(robot.jacobian(), xd, obs.q)
-                found, qd_qp, status = sol.found, sol.qd, sol.status
-            qd = self.monitor.joint_velocity(obs, qd_qp, found, status)
-            target = self.monitor.joint_target()
-            if target is not None:
-                robot.set_joint_targets(target)
+                if qp_fails:
+                    found, qd_qp, status = False, None, "injected qp-fail"
+                else:
+                    sol = self.qp.solve(robot.jacobian(), xd, obs.q)
+                    found, qd_qp, status = sol.found, sol.qd, sol.status
+                qd = self.monitor.joint_velocity(obs, qd_qp, found, status)
+                target = self.monitor.joint_target()
+                if target is not None:
+                    robot.set_joint_targets(target)
         self.last_cmd, self.last_qd = cmd, qd
         clearance_m = self._recorded_clearance_m()
         self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m,

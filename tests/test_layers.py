@@ -7,7 +7,7 @@ runs upward is still an upward dependency.
 
 ::
 
-    base (errors, atomic, profile, plots, jit, cache_dir, environment)
+    base (errors, atomic, profile, plots, jit, cache_dir, environment, frozen)
       < focus < control < frameworks
       focus < sim;  control, sim < operator
       frameworks, sim, operator < trial < studies
@@ -27,7 +27,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pcle_cli"
 #: Layer of each top-level name under ``pcle_cli`` (a module or a subpackage).
 LAYER_OF: dict[str, str] = {
     "__init__": "base", "errors": "base", "atomic": "base", "profile": "base", "plots": "base", "jit": "base",
-    "cache_dir": "base", "environment": "base",
+    "cache_dir": "base", "environment": "base", "frozen": "base",
     "focus": "focus", "control": "control", "frameworks": "frameworks",
     "sim": "sim", "operator": "operator",
     "trial": "trial", "studies": "studies", "interactive": "interactive", "bench": "bench",

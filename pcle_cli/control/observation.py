@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from pcle_cli.frozen import frozen_instance
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -74,27 +76,18 @@ class Observation:
 #: The field names a controller may read; a test pins this list.
 OBSERVATION_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Observation))
 
-_new_object = object.__new__
-_set_attribute = object.__setattr__
-
-
 def observation(t_s: float, q: np.ndarray, qd: np.ndarray, tip_p: np.ndarray, tip_R: np.ndarray,
                 wrench_ee: np.ndarray, wrench_t_s: float, mtm_p: np.ndarray | None, mtm_R: np.ndarray | None,
                 mtm_v: np.ndarray | None, mtm_t_s: float, pedal: bool, frame: np.ndarray | None, frame_t_s: float,
                 frame_index: int, frame_cr: float, tip_force_n: np.ndarray | None = None) -> Observation:
-    """``Observation(...)`` with every field given, without the frozen dataclass's per-field setattr.
-
-    The same instance (its ``__dict__`` holds the fields in order, so equality, hashing and
-    ``repr`` are the dataclass's); about 0.8 against 3.9 us, once per control tick in the loop
-    (``trial/loop.py``; issue 15). ``tests/test_observation_fields.py`` checks it against the class.
+    """``Observation(...)`` with every field given (:func:`~pcle_cli.frozen.frozen_instance`), once per
+    control tick in the loop (``trial/loop.py``); ``tests/test_frameworks.py`` checks it against the class.
     """
-    obs = _new_object(Observation)
-    _set_attribute(obs, "__dict__", {
+    return frozen_instance(Observation, {
         "t_s": t_s, "q": q, "qd": qd, "tip_p": tip_p, "tip_R": tip_R, "wrench_ee": wrench_ee,
         "wrench_t_s": wrench_t_s, "mtm_p": mtm_p, "mtm_R": mtm_R, "mtm_v": mtm_v, "mtm_t_s": mtm_t_s,
         "pedal": pedal, "frame": frame, "frame_t_s": frame_t_s, "frame_index": frame_index, "frame_cr": frame_cr,
         "tip_force_n": tip_force_n})
-    return obs
 
 
 @dataclass(frozen=True)
@@ -115,10 +108,8 @@ class Command:
 
 
 def command(xd_des: np.ndarray, axial_mode: str, info: dict[str, Any]) -> Command:
-    """``Command(xd_des, axial_mode, info)`` without the frozen dataclass's per-field setattr (see :func:`observation`)."""
-    cmd = _new_object(Command)
-    _set_attribute(cmd, "__dict__", {"xd_des": xd_des, "axial_mode": axial_mode, "info": info})
-    return cmd
+    """``Command(xd_des, axial_mode, info)`` (:func:`~pcle_cli.frozen.frozen_instance`), in the fused framework ticks."""
+    return frozen_instance(Command, {"xd_des": xd_des, "axial_mode": axial_mode, "info": info})
 
 
 def zero_twist() -> np.ndarray:

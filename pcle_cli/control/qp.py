@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.control import qp_kernels as _k
+from pcle_cli.frozen import frozen_instance
 
 try:
     import daqp as _daqp
@@ -61,10 +62,6 @@ class QPSolution:
     qd: Array
     status: str
     solve_time_s: float
-
-
-_new_object = object.__new__
-_set_attribute = object.__setattr__
 
 
 class VelocityQP:
@@ -184,10 +181,8 @@ class VelocityQP:
                                          self._P, self._c, self._box, qd, True, _PRIMAL_TOL, _DUAL_TOL,
                                          _MAX_ITER, _BOX_TOL)
             if code == 0:  # _k.OK
-                sol = _new_object(QPSolution)  # QPSolution(True, ...) without the frozen per-field setattr
-                _set_attribute(sol, "__dict__", {"found": True, "qd": qd.copy(), "status": "optimal",
-                                                 "solve_time_s": time.perf_counter() - t0})
-                return sol
+                return frozen_instance(QPSolution, {"found": True, "qd": qd.copy(), "status": "optimal",
+                                                    "solve_time_s": time.perf_counter() - t0})
             return self._solve_general(J, xd_des, q, None, t0)
         return self._solve_general(J, xd_des, q, weights, t0)
 

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from pcle_cli.frozen import frozen_instance
 from pcle_cli.jit import kernel
 from pcle_cli.operator.path import PathTracker, TaskPath, _track
 from pcle_cli.operator.perception import (SEE_DRAWS_LOW, SEE_NO_DRAWS, SEE_RING_FULL, SEE_TIME_BACKWARDS, Percept,
@@ -114,10 +115,6 @@ class HandIntent:
         return self.v_lateral_m_s + self.v_axial_m_s
 
 
-_new_object = object.__new__
-_set_attribute = object.__setattr__
-
-
 def _intent(t_s: float, v_lateral_m_s: np.ndarray, v_axial_m_s: np.ndarray, tremor_m: np.ndarray,
             tremor_v_m_s: np.ndarray, pedal: bool, done: bool, phase: str, axial_mode: str, progress_m: float,
             hand_gain: float, motor_noise: np.ndarray) -> HandIntent:
@@ -126,12 +123,10 @@ def _intent(t_s: float, v_lateral_m_s: np.ndarray, v_axial_m_s: np.ndarray, trem
     The instance is the same (its ``__dict__`` holds the fields, in order); only the loop's
     per-tick construction uses this.
     """
-    intent = _new_object(HandIntent)
-    _set_attribute(intent, "__dict__", {
+    return frozen_instance(HandIntent, {
         "t_s": t_s, "v_lateral_m_s": v_lateral_m_s, "v_axial_m_s": v_axial_m_s, "tremor_m": tremor_m,
         "tremor_v_m_s": tremor_v_m_s, "pedal": pedal, "done": done, "phase": phase, "axial_mode": axial_mode,
         "progress_m": progress_m, "hand_gain": hand_gain, "motor_noise": motor_noise})
-    return intent
 
 
 class MotorNoise:

@@ -22,6 +22,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from pcle_cli.frozen import frozen_instance
 from pcle_cli.jit import kernel
 from pcle_cli.operator.vision import sharpness_model
 from pcle_cli.profile import OperatorConfig
@@ -141,16 +142,10 @@ class Percept:
     has_image: bool
 
 
-_new_object = object.__new__
-_set_attribute = object.__setattr__
-
-
 def _percept(t_s: float, sharpness: float, brightness: float, tip_xy_m: np.ndarray, has_image: bool) -> Percept:
     """``Percept(...)`` with every field given, without the frozen dataclass's per-field setattr."""
-    percept = _new_object(Percept)
-    _set_attribute(percept, "__dict__", {"t_s": t_s, "sharpness": sharpness, "brightness": brightness,
-                                         "tip_xy_m": tip_xy_m, "has_image": has_image})
-    return percept
+    return frozen_instance(Percept, {"t_s": t_s, "sharpness": sharpness, "brightness": brightness,
+                                     "tip_xy_m": tip_xy_m, "has_image": has_image})
 
 
 class Perception:

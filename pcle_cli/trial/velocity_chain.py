@@ -17,7 +17,8 @@ after another, each behind its own Python method and its own input checks:
 On a quiet tick — the monitor enabled, no cause pending or active, the inputs of the loop's usual
 types, the box backend — nothing between them is decided in Python, so :func:`velocity_chain`
 makes the four calls from one kernel (:func:`_chain`) and does the methods' bookkeeping itself
-(issue 15: about 12 of the tick's 100 us were the Python around these four kernels). It returns
+(issue 15: 0.1–2.1 ms less per simulated second, by framework, in alternated segments of one trial;
+docs/performance.md, tenth round). It returns
 ``None`` without having changed anything when the tick is not quiet, or when a kernel reports
 anything but success (a guard acting on the twist, a QP that the box solver did not solve); the
 loop then runs the four methods, which compute the same from scratch. The result is the same

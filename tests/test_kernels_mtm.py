@@ -130,6 +130,7 @@ class _Shadow:
         self.n = mtm.n
         self._effort = mtm._effort
         self.commands: tuple[list[float], list[float]] | None = None
+        self.hand_torques: tuple[list[float], list[float]] | None = None
 
     def haptic_vector(self) -> np.ndarray:
         return self._mtm.haptic_vector()
@@ -137,8 +138,22 @@ class _Shadow:
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return self._mtm.tip_pose()
 
-    def apply_commands(self, f: list[float], tau: list[float]) -> None:
+    def apply_commands(self, f: list[float], tau: list[float], hand_tau: list[float] | None = None,
+                       total: list[float] | None = None) -> None:
         self.commands = (f, tau)
+        assert hand_tau is not None and total is not None, "the fused device gives the hand's torque"
+        self.hand_torques = (hand_tau, total)
+
+
+def _hold_force_reference(mtm: VirtualMTM, f: list[float], tau: list[float]) -> tuple[list[float], list[float]]:
+    """The hand torque J_v^T f and the sum with ``tau`` as VirtualMTM._hold_force forms them."""
+    n = mtm.n
+    if f != [0.0, 0.0, 0.0]:
+        jv = mtm._kinematics(mtm._read())[mtm._jv][: 3 * n].tolist()
+        hand = [jv[j] * f[0] + jv[n + j] * f[1] + jv[2 * n + j] * f[2] for j in range(n)]
+    else:
+        hand = [0.0] * n
+    return hand, [a + b for a, b in zip(tau, hand)]
 
 
 def test_fused_device_tick_matches_the_python_objects(client: int) -> None:
@@ -172,6 +187,7 @@ def test_fused_device_tick_matches_the_python_objects(client: int) -> None:
         was = fused.pedal
         assert shadow.commands is not None
         f, tau = shadow.commands
+        assert shadow.hand_torques == _hold_force_reference(mtm, f, tau)  # the same floats as VirtualMTM forms
         np.testing.assert_allclose(f, mtm._f_list, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(tau, mtm._tau_list, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(fused.hand.x_hand_m, ref.hand.x_hand_m, rtol=1e-12, atol=1e-15)

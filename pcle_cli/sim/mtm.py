@@ -295,15 +295,25 @@ class VirtualMTM:
             self._send(self._hand_tau)
         self._f_sent = True
 
-    def apply_commands(self, f_base: list[float], tau: list[float]) -> None:
+    def apply_commands(self, f_base: list[float], tau: list[float], hand_tau: list[float] | None = None,
+                       total: list[float] | None = None) -> None:
         """:meth:`apply_hand_force` and :meth:`apply_torque` for commands already checked, in one send.
 
         For the haptic kernel (``pcle_cli.trial.devices_kernels``), which gives a finite hand
         force (3,) and a finite torque (n,) clipped to the efforts, as floats; both are held
-        as given (the lists are kept: do not modify them).
+        as given (the lists are kept: do not modify them). ``hand_tau`` and ``total``, when
+        given, are the hand force's joint torque ``J_v^T f`` at the present state and the sum
+        of both, as :meth:`_hold_force` forms them (the kernel computes them with the same
+        operations); else they are formed here.
         """
         self._tau_list = tau
-        self._hold_force(f_base)  # and the sum of both
+        if hand_tau is None or total is None:
+            self._hold_force(f_base)  # and the sum of both
+        else:
+            self._f_list = f_base
+            self._f_nonzero = nonzero = f_base != [0.0, 0.0, 0.0]
+            self._hand_tau = hand_tau if nonzero else self._zeros
+            self._sum_list = total
         self._send(self._sum_list)
         self._tau_sent = self._f_sent = True
 

@@ -179,13 +179,13 @@ class MTMDevice:
         n = self.mtm.n
         self._state = np.zeros(STATE_SIZE)
         self._par = np.zeros(PAR_SIZE + n)
-        self._out = np.zeros(3 + n)
+        self._out = np.zeros(3 + 3 * n)
         self._seen: tuple[object, ...] = (None,) * 6  # the hand's and the mapping's state the kernel holds
         self._code = -1  # the kernel's last answer (-1: none since the last load)
         # load the kernel now (setup) rather than at the first tick
         z3, par = np.zeros(3), np.ones(PAR_SIZE + n)
         mtm_device_tick(np.zeros(state_size(n)), z3, z3, z3, z3, z3, 1.0, 0.005, z3, np.eye(3),
-                        np.zeros(STATE_SIZE), par, np.empty(3 + n))
+                        np.zeros(STATE_SIZE), par, np.empty(3 + 3 * n))
 
     # ------------------------------------------------------------------ kernel state
     def _load(self) -> None:
@@ -266,7 +266,8 @@ class MTMDevice:
         if code != self._code:  # a clutch press or release: tell the hand and the mapping
             self._store(code)
         vals = out.tolist()
-        mtm.apply_commands(vals[:3], vals[3:])
+        n = mtm.n
+        mtm.apply_commands(vals[:3], vals[3:3 + n], vals[3 + n:3 + 2 * n], vals[3 + 2 * n:])
 
     def _update_objects(self, intent: HandIntent, world: World, dt_s: float) -> None:
         """:meth:`update` through the Python objects (any hand class)."""

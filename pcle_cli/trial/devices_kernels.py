@@ -28,8 +28,11 @@ beta, ``[17:26]`` mapping's ``R_mtm_sher``, ``[26]`` ``k_p``, ``[27]`` ``b``, ``
 ``kin``: the MTM's state vector (pose, twist, Jacobian, gravity torque:
 :func:`pcle_cli.sim.mtm_kernels.mtm_state`).
 
-``out`` (``3 + n``): ``[0:3]`` hand force on the handle (N, MTM base; zeros if not finite),
-``[3:3+n]`` the clipped joint torque (N m; zeros before clipping if not finite).
+``out`` (``3 + 3 n``): ``[0:3]`` hand force on the handle (N, MTM base; zeros if not finite),
+``[3:3+n]`` the clipped joint torque (N m; zeros before clipping if not finite), ``[3+n:3+2n]``
+the hand force's joint torque ``J_v^T f`` (zeros for a zero force) and ``[3+2n:3+3n]`` the sum of
+the two, as :meth:`~pcle_cli.sim.mtm.VirtualMTM.apply_commands` would form them (the same
+products and sums in the same order, so the same floats: ``tests/test_kernels_mtm.py``).
 
 The return value is a bit set: 1 pedal (the hand's clutch), 2 anchors re-taken, 4 hold taken.
 """
@@ -243,6 +246,13 @@ def mtm_device_tick(kin: Array, v_lat: Array, v_ax: Array, tremor: Array, tremor
         e = par[PAR_SIZE + i]
         x = out[3 + i] if finite else 0.0
         out[3 + i] = -e if x < -e else (e if x > e else x)
+    # ---------------------------------------------------------------- the hand's torque J_v^T f, and the sum
+    fx, fy, fz = out[0], out[1], out[2]
+    zero_force = fx == 0.0 and fy == 0.0 and fz == 0.0
+    for i in range(n):
+        h = 0.0 if zero_force else kin[jv + i] * fx + kin[jv + n + i] * fy + kin[jv + 2 * n + i] * fz
+        out[3 + n + i] = h
+        out[3 + 2 * n + i] = out[3 + i] + h
     return code
 
 

@@ -6,7 +6,8 @@
 - ``pcle_cli.trial.devices_kernels.mtm_device_tick`` (the fused MTMDevice tick): tick by tick
   against the Python objects (MTMHand, TeleopMapping, compliance_wrench, haptic_torque,
   apply_torque's clip) on the same arm states, through workspace clutches and re-anchoring,
-  with a rotated MTM-SHER mapping.
+  with a rotated MTM-SHER mapping; its hand torque ``J_v^T f`` and the sum with the motor torque
+  against ``VirtualMTM._hold_force``'s formula, bit for bit.
 """
 
 from __future__ import annotations

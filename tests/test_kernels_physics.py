@@ -7,6 +7,8 @@
   positions by differences, angular velocity by ``vee(dR R^T)``), over the joint range.
 - The clearance: the compiled one-bracket query (from the robot's kinematics buffer and from
   base-frame arrays) against the Python sampled path, to the root's tolerance.
+- A frame's inputs (``lens_frame_inputs``, through ``World._anchored_inputs``): at every frame of a
+  trial with patient motion, the same bits as the NumPy code (``World._imaging_inputs_numpy``).
 """
 
 from __future__ import annotations
@@ -315,3 +317,59 @@ def test_patient_offset_floats_equal_the_numpy_formula(kind: str) -> None:
     for t in ts:
         assert _bits(pm.offset_m(t)) == _bits(_ref_offset_m(pm, t)), t
         assert _bits(pm.offset_xyz(t)) == _bits(_ref_offset_m(pm, t)), t
+
+
+def test_frame_inputs_kernel_gives_the_numpy_floats() -> None:
+    from pcle_cli.trial.loop import Trial, TrialOptions
+
+    base = load_profile("default")
+    prof = base.model_copy(update={"patient": base.patient.model_copy(update={"kind": "both"})})
+    trial = Trial(prof, TrialOptions(framework="hybrid-cooperative", seed=3, duration_s=4.0))
+    world = trial.world
+    checked = 0
+    original = World.frame_inputs
+
+    def frame_inputs(self: World, lateral_velocity_m_s: object = None) -> object:
+        nonlocal checked
+        fast = self._anchored_inputs()
+        if fast is not None:
+            distance, xy, roll, v_lat = self._imaging_inputs_numpy()
+            assert fast[0] == distance and fast[2] == roll
+            assert _bits(fast[1]) == _bits(xy) and _bits(fast[3]) == _bits(v_lat)
+            assert _bits(fast[4]) == _bits(self.robot.tip_pose()[0] - self.eye.offset_m)
+            checked += 1
+        return original(self, lateral_velocity_m_s)
+
+    World.frame_inputs = frame_inputs  # type: ignore[method-assign]
+    try:
+        trial.run()
+    finally:
+        World.frame_inputs = original  # type: ignore[method-assign]
+        trial.close()
+    assert checked >= 200, checked  # every frame but the first has its exposure start
+    assert float(np.abs(world.eye.offset_m).max()) > 0.0  # the eye moved (the offset enters)
+
+
+def test_frame_inputs_kernel_with_a_tilted_probe_and_a_moved_eye() -> None:
+    """The kernel's dot product and sums at slanted optical axes (a trial's axis is often exactly
+    vertical, where any order gives the same bits): the same floats as NumPy at random poses."""
+    prof = load_profile("default", {"imaging": {"frame_px": 64}})
+    with World(prof, seed=3) as w:
+        rng = np.random.default_rng(5)
+        checked = 0
+        for i in range(300):
+            if i == 100:
+                w.eye.set_offset([3e-4, -2e-4, 1e-4])
+            q = w.place_probe(rng.normal(0.0, 1.5e-3, 2), float(rng.uniform(2e-4, 1.5e-3)))
+            q[3:] = rng.uniform(-0.3, 0.3), rng.uniform(-3.0, 3.0)
+            w.robot.reset(q)
+            w._exposure_anchor = (w.tick - int(rng.integers(1, 2 * w._exposure_ticks + 1)), rng.normal(0.0, 2e-3, 3))
+            fast = w._anchored_inputs()
+            if fast is None:  # a slanted ray that misses the retina
+                continue
+            distance, xy, roll, v_lat = w._imaging_inputs_numpy()
+            assert fast[0] == distance and fast[2] == roll
+            assert _bits(fast[1]) == _bits(xy) and _bits(fast[3]) == _bits(v_lat), i
+            assert _bits(fast[4]) == _bits(w.robot.tip_pose()[0] - w.eye.offset_m)
+            checked += 1
+        assert checked >= 200, checked

@@ -202,3 +202,32 @@ def kinematics(q: np.ndarray, qd: np.ndarray, geom: np.ndarray, kin: np.ndarray)
         for j in range(1, 5):
             acc += kin[KIN_J + 5 * i + j] * qd[j]
         kin[KIN_TWIST + i] = acc
+
+
+@kernel
+def lens_frame_inputs(kin: np.ndarray, clearance_m: float, eye_center: np.ndarray, eye_offset: np.ndarray,
+                      anchor_p: np.ndarray, rate_hz: float, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The arithmetic of :meth:`~pcle_cli.sim.world.World.imaging_inputs` for a frame whose exposure start is known.
+
+    From the lens pose in ``kin`` (``p`` and the optical axis ``R[:, 2]``), the finite clearance,
+    the eye's centre and offset (base frame), the lens position relative to the eye at the
+    exposure start ``anchor_p`` and ``rate_hz`` (physics ticks per second over the ticks since
+    then): ``out[0:2]`` the eye-frame (x, y) where the axis meets the retina, ``out[2:4]`` the
+    (x, y) of the lens velocity relative to the eye with its axial part removed, ``out[4:7]``
+    the lens position relative to the eye now (the next frame's exposure start). The same
+    operations in the same order as the NumPy code (``p + c axis - centre``, ``((p - offset) -
+    anchor) rate``, ``v - (v . axis) axis``, the dot product by BLAS as NumPy's ``@``), so the same
+    floats (``tests/test_kernels_physics.py``).
+    """
+    p0, p1, p2 = kin[KIN_P], kin[KIN_P + 1], kin[KIN_P + 2]
+    a = np.empty(3)
+    a[0], a[1], a[2] = kin[KIN_R + 2], kin[KIN_R + 5], kin[KIN_R + 8]
+    out[0] = (p0 + clearance_m * a[0]) - eye_center[0]
+    out[1] = (p1 + clearance_m * a[1]) - eye_center[1]
+    r0, r1, r2 = p0 - eye_offset[0], p1 - eye_offset[1], p2 - eye_offset[2]
+    v = np.empty(3)
+    v[0], v[1], v[2] = (r0 - anchor_p[0]) * rate_hz, (r1 - anchor_p[1]) * rate_hz, (r2 - anchor_p[2]) * rate_hz
+    d = np.dot(v, a)
+    out[2] = v[0] - d * a[0]
+    out[3] = v[1] - d * a[1]
+    out[4], out[5], out[6] = r0, r1, r2

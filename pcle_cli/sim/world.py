@@ -43,7 +43,7 @@ from pcle_cli.sim.contact import ContactSample, TissueContact
 from pcle_cli.sim.eye import EYE_CENTER_M, EyePhantom
 from pcle_cli.sim.patient import PatientMotion
 from pcle_cli.sim.robot import SherRobot
-from pcle_cli.sim.robot_kernels import KIN_P, KIN_R
+from pcle_cli.sim.robot_kernels import KIN_P, KIN_R, lens_frame_inputs
 from pcle_cli.sim.tissue import RetinaSurface
 from pcle_cli.sim.tissue_kernels import signed_ray_kin
 
@@ -373,6 +373,32 @@ class World:
         physics tick is mostly zero with spikes of several mm/s: it is used only when there is
         no such previous frame (the first frame, a single render, a frame after a placement).
         """
+        fast = self._anchored_inputs()
+        if fast is not None:
+            return fast[:4]
+        return self._imaging_inputs_numpy()
+
+    def _anchored_inputs(self) -> tuple[float, Vec, float, Vec, Vec] | None:
+        """:meth:`imaging_inputs` and the lens position relative to the eye (the next exposure start),
+        in one kernel call (:func:`~pcle_cli.sim.robot_kernels.lens_frame_inputs`), for the loop's
+        usual frame: the previous one at most two exposures old and a finite clearance; else ``None``.
+        The same floats as :meth:`_imaging_inputs_numpy`."""
+        anchor = self._exposure_anchor
+        if anchor is None or not 0 < self.tick - anchor[0] <= 2 * self._exposure_ticks:
+            return None
+        c = self.clearance_m()
+        if not math.isfinite(c):
+            return None
+        robot, eye = self.robot, self.eye
+        robot._kinematics_now()  # (clearance_m has computed it for this joint state)
+        out = np.empty(7)
+        lens_frame_inputs(robot._kin, c, eye._center, eye.offset_m, anchor[1], self.physics_hz / (self.tick - anchor[0]),
+                          out)
+        distance = min(max(c, 0.0), FAR_DISTANCE_M)
+        return distance, out[0:2], float(robot.joint_state()[0][4]), out[2:4], out[4:7]
+
+    def _imaging_inputs_numpy(self) -> tuple[float, Vec, float, Vec]:
+        """:meth:`imaging_inputs` in NumPy (every case; the reference of :meth:`_anchored_inputs`)."""
         p, R = self.robot.tip_pose()
         axis = R[:, 2]
         c = self.clearance_m()  # the same ray query, cached for this tick and joint state
@@ -403,13 +429,20 @@ class World:
         """
         if self.imager is None:
             self.attach_imager()
-        distance, xy, roll, v_lat = self.imaging_inputs()
+        fast = self._anchored_inputs()
+        if fast is not None:
+            distance, xy, roll, v_lat, rel_p = fast
+        else:
+            (distance, xy, roll, v_lat), rel_p = self._imaging_inputs_numpy(), None
         if lateral_velocity_m_s is not None:
             v_lat = np.asarray(lateral_velocity_m_s, dtype=float).reshape(2)
         if self.gui:
             self.robot.sync_body()  # exact stepping: show the SHER where the recurrence has it
+            rel_p = None
         # This frame's end is the next one's exposure start (lens relative to the eye).
-        self._exposure_anchor = (self.tick, self.robot.tip_pose()[0] - self.eye.offset_m)
+        if rel_p is None:
+            rel_p = self.robot.tip_pose()[0] - self.eye.offset_m
+        self._exposure_anchor = (self.tick, rel_p)
         return distance, xy, roll, v_lat, self.time_s
 
     def render_frame(self, lateral_velocity_m_s: Any = None) -> NDArray[np.float32]:

@@ -311,8 +311,8 @@ class VirtualMTM:
             self._hold_force(f_base)  # and the sum of both
         else:
             self._f_list = f_base
-            self._f_nonzero = nonzero = f_base != [0.0, 0.0, 0.0]
-            self._hand_tau = hand_tau if nonzero else self._zeros
+            self._f_nonzero = f_base != [0.0, 0.0, 0.0]
+            self._hand_tau = hand_tau  # (zeros for a zero force, as the kernel forms it)
             self._sum_list = total
         self._send(self._sum_list)
         self._tau_sent = self._f_sent = True

@@ -101,6 +101,10 @@ class FaultInjector:
                            or self._by_kind["image-saturated"])
         self._force = bool(self._by_kind["force-stall"] or self._by_kind["force-nan"])
         self._mtm = bool(self._by_kind["mtm-stall"] or self._by_kind["mtm-jump"])
+        #: Whether any joint block / any QP failure is injected (the loop then asks :meth:`blocked` /
+        #: :meth:`qp_fails` each control tick; without one it need not).
+        self.blocks = bool(self._by_kind["joint-block"])
+        self.qp_failures = bool(self._by_kind["qp-fail"])
 
     def _active(self, kind: str, t_s: float) -> Fault | None:
         for f in self._by_kind[kind]:

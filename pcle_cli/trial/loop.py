@@ -211,13 +211,6 @@ class Trial:
         self.fault_tracker = FaultTracker(self.injected, self.control_dt_s, profile.safety.frame_timeout_s,
                                           block_detect_m=profile.safety.tracking_error_factor
                                           * self.monitor.limits.repeatability_m)
-        kinds = {f.kind for f in self.injected}
-        #: Whether any fault is injected, any joint block, any QP failure: a trial without them skips
-        #: the per-tick calls that could only answer "none" (the fault tracker's update, the
-        #: joint-block injection, the QP-failure query).
-        self._faults_any = bool(self.injected)
-        self._blocks_any = "joint-block" in kinds
-        self._qp_fails_any = "qp-fail" in kinds
         #: Makes the frames' pixels and scores, in a worker process when there is a latency to hide it in.
         self.frames = FramePipeline(self.world.imager, self.injector, self.monitor,
                                     worker=options.frame_worker and self.latency_ticks > 0,
@@ -357,7 +350,7 @@ class Trial:
                                                   exposure_s=self.profile.imaging.exposure_s,
                                                   clock_hz=self.rates.physics_hz), obs)
             self.monitor.enable(t)
-        if self._blocks_any or self.world.robot.blocked is not None:
+        if self.injector.blocks or self.world.robot.blocked is not None:  # (else it could only answer "none")
             self._inject_joint_block(t)
         seen = self.monitor.pre_step(obs)  # None: inputs rejected, the framework is not stepped
         cmd: Command | None = None
@@ -371,7 +364,7 @@ class Trial:
             self.recorder.event(t, "axial_mode", mode=mode, cr=round(self.frame_cr, 4))
             self.last_mode = mode
         hand = self.framework.lateral == "hand"
-        qp_fails = not hand and self._qp_fails_any and self.injector.qp_fails(t)
+        qp_fails = not hand and self.injector.qp_failures and self.injector.qp_fails(t)
         # a quiet tick's guards, QP, limits and target in one call (None: the methods below)
         chained = None if cmd is None or hand or qp_fails else velocity_chain(self.monitor, self.qp, robot, obs,
                                                                               cmd.xd_des, mode)
@@ -393,7 +386,7 @@ class Trial:
                     robot.set_joint_targets(target)
         self.last_cmd, self.last_qd = cmd, qd
         clearance_m = self._recorded_clearance_m()
-        if self._faults_any:
+        if self.injected:  # the tracker has a record per injected fault, and nothing to do without one
             self.fault_tracker.update(t, self.monitor.causes, self.monitor.responses, self.monitor.state, clearance_m,
                                       self._block_departure_m())
         mode_code = AXIAL_MODES.index(mode) if mode in AXIAL_MODES else len(AXIAL_MODES) - 1

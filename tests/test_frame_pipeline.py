@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 from pcle_cli.cli import app
 from pcle_cli.profile import load_profile
-from pcle_cli.trial.frame_pipeline import FramePipeline, frame_worker_default
+from pcle_cli.trial.frame_pipeline import (QUALITY_BATCH_N, QUALITY_EVERY_FRAMES, FramePipeline, QualityBatch,
+                                         frame_worker_default, quality_scores)
 from pcle_cli.trial.loop import Trial, TrialOptions
 
 needs_fork = pytest.mark.skipif(not frame_worker_default(), reason="needs fork and two CPUs")
@@ -238,3 +239,38 @@ def test_no_worker_is_forked_while_opencv_runs_on_several_threads() -> None:
         pipe.close()
     finally:
         cv2.setNumThreads(previous)
+
+
+def test_a_quality_batch_fills_its_rows_when_full_and_when_scored() -> None:
+    rng = np.random.default_rng(4)
+    imgs = [rng.random((64, 64), dtype=np.float32) for _ in range(3)]
+    rows = [[float(i), math.nan, math.nan] for i in range(3)]
+    batch = QualityBatch(1, 2, batch_n=2)
+    batch.add(rows[0], imgs[0])
+    assert len(batch) == 1 and math.isnan(rows[0][1])  # not yet: the batch is not full
+    batch.add(rows[1], imgs[1])
+    assert len(batch) == 0  # full: scored together
+    batch.add(rows[2], imgs[2])
+    batch.score()
+    batch.score()  # idempotent
+    for row, img in zip(rows, imgs):
+        assert (row[1], row[2]) == quality_scores(img)
+        assert math.isfinite(row[1]) and math.isfinite(row[2])
+
+
+def test_without_the_worker_quality_scores_are_filled_before_the_frames_are_read() -> None:
+    prof = load_profile()
+    trial = Trial(prof, TrialOptions(framework="hybrid-cooperative", seed=3, duration_s=5.0, frame_worker=False))
+    try:
+        for _ in range(int(3.2 * prof.loop.physics_hz)):  # 3.2 s: 6 quality frames, fewer than a batch
+            trial.step()
+        assert 0 < len(trial.recorder.quality) < QUALITY_BATCH_N
+        pending_rows = [row for row in trial.recorder.frames if int(row[0]) % QUALITY_EVERY_FRAMES == 0]
+        assert pending_rows and all(math.isnan(row[4]) for row in pending_rows)
+        _, frames = trial.recorder.columns()  # a reader of the table: the batch is scored first
+        quality = frames["frame_index"].astype(int) % QUALITY_EVERY_FRAMES == 0
+        assert np.isfinite(frames["cpbd"][quality]).all() and np.isfinite(frames["mbm"][quality]).all()
+        assert np.isnan(frames["cpbd"][~quality]).all()
+        assert len(trial.recorder.quality) == 0
+    finally:
+        trial.close()

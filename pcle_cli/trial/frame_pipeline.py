@@ -48,6 +48,11 @@ from pcle_cli.focus.metrics import mbm as mbm_score
 
 #: Frames on which CPBD and MBM are computed (about 10 ms each): every Nth frame (2 Hz at 60 Hz).
 QUALITY_EVERY_FRAMES = 30
+#: Quality frames whose CPBD and MBM a trial making its frames in its own process scores together
+#: (assumption, measured in issue 15's twelfth round: in the loop a quality frame's two scores
+#: cost about 1.7 ms, the caches cold from the control tick; 16 of them back to back about 1.0 ms
+#: each). 16 frames are 8 simulated seconds and about 2 MB of images held.
+QUALITY_BATCH_N = 16
 
 
 @dataclass(frozen=True)
@@ -61,16 +66,25 @@ class TakenFrame:
     flags: tuple[bool, bool]
     cpbd: float
     mbm: float
+    #: A quality frame whose CPBD and MBM are still to be scored (:func:`quality_scores`; ``cpbd``
+    #: and ``mbm`` are NaN until then): see :class:`QualityBatch`.
+    quality_pending: bool = False
+
+
+def quality_scores(img: np.ndarray) -> tuple[float, float]:
+    """``(CPBD, MBM)`` of a frame: the two image-quality metrics a trial records on its quality frames."""
+    return cpbd_score(img), mbm_score(img)
 
 
 def take_frame(imager: Any, inputs: tuple[Any, ...], t_s: float, injector: Any, monitor: Any,
-               quality: bool) -> TakenFrame | None:
+               quality: bool, defer_quality: bool = False) -> TakenFrame | None:
     """Render a frame from its inputs and score it (``None``: an injected stall, no frame arrives).
 
     ``imager.render(*inputs)`` makes the pixels, ``injector.frame`` applies the image faults,
     then CR (the pipeline's score), the monitor's
     :meth:`~pcle_cli.control.safety.SafetyMonitor.frame_statistics` and, when ``quality``, CPBD
-    and MBM. Reads nothing that the loop changes.
+    and MBM (or, with ``defer_quality``, a frame marked ``quality_pending`` for its recorder to
+    score later). Reads nothing that the loop changes.
     """
     img = injector.frame(t_s, imager.render(*inputs))
     if img is None:
@@ -79,8 +93,44 @@ def take_frame(imager: Any, inputs: tuple[Any, ...], t_s: float, injector: Any, 
     frame_sum, flags = monitor.frame_statistics(img)
     cp = mb = math.nan
     if quality:
-        cp, mb = cpbd_score(img), mbm_score(img)
+        if defer_quality:
+            return TakenFrame(img, cr, frame_sum, flags, cp, mb, True)
+        cp, mb = quality_scores(img)
     return TakenFrame(img, cr, frame_sum, flags, cp, mb)
+
+
+class QualityBatch:
+    """CPBD and MBM of a trial's quality frames, scored :data:`QUALITY_BATCH_N` at a time.
+
+    Nothing a controller, the operator or the safety monitor sees depends on them: they go to
+    ``frames.csv`` alone. A trial that makes its frames in its own process (a study's, a stress
+    run's) therefore leaves them out of the frame (:func:`take_frame` with ``defer_quality``) and
+    hands the frame's record row and image here; :meth:`score` fills the rows' ``cpbd`` and
+    ``mbm`` entries (the same function of the same image: the same values) back to back, while
+    the metrics' code and buffers stay in the caches, and the recorder calls it before anyone reads
+    its frame table. A frame worker on the second CPU scores them as it makes the frames instead.
+    """
+
+    def __init__(self, cpbd_col: int, mbm_col: int, batch_n: int = QUALITY_BATCH_N) -> None:
+        self._cols = (int(cpbd_col), int(mbm_col))
+        self._batch_n = int(batch_n)
+        self._pending: list[tuple[list[float], np.ndarray]] = []
+
+    def add(self, row: list[float], img: np.ndarray) -> None:
+        """Keep a quality frame's record row and image; score the batch once it is full."""
+        self._pending.append((row, img))
+        if len(self._pending) >= self._batch_n:
+            self.score()
+
+    def score(self) -> None:
+        """Fill every kept row's CPBD and MBM (idempotent)."""
+        pending, self._pending = self._pending, []
+        c_cp, c_mb = self._cols
+        for row, img in pending:
+            row[c_cp], row[c_mb] = quality_scores(img)
+
+    def __len__(self) -> int:
+        return len(self._pending)
 
 
 #: Whether this process may start frame workers; pools of trial processes switch it off in their
@@ -286,6 +336,9 @@ class FramePipeline:
         self._dropped: set[int] = set()
         #: Frames submitted and not yet made in this process (no worker): (job, inputs, t_s, quality).
         self._pending: list[tuple[int, tuple[Any, ...], float, bool]] = []
+        #: Made here, a quality frame comes back ``quality_pending`` (its owner scores it later:
+        #: :class:`QualityBatch`); the worker scores them itself.
+        self.defer_quality = False
 
     def submit(self, inputs: tuple[Any, ...], t_s: float, quality: bool, keep: bool = True) -> FrameJob:
         """Start the frame of ``inputs`` (:meth:`World.frame_inputs`) taken at ``t_s``.
@@ -391,7 +444,8 @@ class FramePipeline:
         pending, self._pending = self._pending, []
         for job, inputs, t_s, quality in pending:
             try:
-                got: TakenFrame | None | BaseException = take_frame(imager, inputs, t_s, injector, monitor, quality)
+                got: TakenFrame | None | BaseException = take_frame(imager, inputs, t_s, injector, monitor, quality,
+                                                                    self.defer_quality)
             except Exception as exc:  # raised when this frame's result is asked for, as from the worker
                 got = exc
             self._keep(job, got)

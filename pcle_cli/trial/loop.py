@@ -46,11 +46,11 @@ from pcle_cli.trial.faults import FaultInjector, FaultTracker
 from pcle_cli.frameworks.base import Command, FrameworkContext, Observation
 from pcle_cli.frameworks.registry import get_spec
 from pcle_cli.trial.devices import make_device
-from pcle_cli.trial.frame_pipeline import QUALITY_EVERY_FRAMES, FrameJob, FramePipeline, TakenFrame
+from pcle_cli.trial.frame_pipeline import QUALITY_EVERY_FRAMES, FrameJob, FramePipeline, QualityBatch, TakenFrame
 from pcle_cli.operator.model import Operator, practice_frames
 from pcle_cli.operator.path import TaskPath
 from pcle_cli.profile import Profile
-from pcle_cli.trial.recorder import AXIAL_MODES, Recorder
+from pcle_cli.trial.recorder import AXIAL_MODES, FRAME_COLUMNS, Recorder
 from pcle_cli.sim.world import World
 from pcle_cli.trial.task_metrics import TaskMetrics, contact_summary, metrics_of_columns
 from pcle_cli.trial.velocity_chain import velocity_chain
@@ -216,6 +216,9 @@ class Trial:
                                     worker=options.frame_worker and self.latency_ticks > 0,
                                     max_in_flight=self.latency_ticks // self.rates.imaging_every + 2,
                                     max_frame_px=int(profile.imaging.frame_px))
+        # Frames made here leave their quality scores to a batch the recorder fills before it is read.
+        self.frames.defer_quality = True
+        self.recorder.quality = QualityBatch(FRAME_COLUMNS.index("cpbd"), FRAME_COLUMNS.index("mbm"))
         self.wrench = np.zeros(6)
         self.wrench_t_s = -1.0
         self.mtm_p: np.ndarray | None = None
@@ -294,8 +297,10 @@ class Trial:
         # the image guards' statistics, kept for the frame's arrival; the mean intensity from the same pass
         self.monitor.frame_taken(img, index, taken.frame_sum, taken.flags)
         intensity = taken.frame_sum / img.size
-        self.recorder.frames.append([index, t_s, taken.cr, intensity, taken.cpbd, taken.mbm, pending.clearance_m,
-                                     *pending.tip_p])
+        row = [index, t_s, taken.cr, intensity, taken.cpbd, taken.mbm, pending.clearance_m, *pending.tip_p]
+        self.recorder.frames.append(row)
+        if taken.quality_pending:  # its CPBD and MBM: scored with the next ones (QualityBatch)
+            self.recorder.quality.add(row, img)
         if index % self.keep_every == 0:  # frames.npz: profile.record.frames_keep_hz
             self.recorder.sample_frame(index, t_s, img)
         pending.settled = AcquiredFrame(img, t_s, index, taken.cr)
@@ -312,6 +317,7 @@ class Trial:
         """Record the frames still in flight (taken, not yet arrived), as a run's end needs them."""
         for _, pending in self._in_flight:
             self._settle(pending)
+        self.recorder.settle_quality()
 
     def observe(self) -> Observation:
         """The measurements of this tick (what the real system could read)."""

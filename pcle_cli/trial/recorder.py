@@ -95,6 +95,14 @@ class Recorder:
     sampled_frames: list[np.ndarray] = field(default_factory=list)
     sampled_index: list[int] = field(default_factory=list)
     sampled_t_s: list[float] = field(default_factory=list)
+    #: Quality scores still to fill into ``frames`` rows (a :class:`~pcle_cli.trial.frame_pipeline.QualityBatch`;
+    #: its ``score()`` runs before the frame table is read or written).
+    quality: Any = None
+
+    def settle_quality(self) -> None:
+        """Fill the CPBD and MBM of the frame rows still waiting for them (see :attr:`quality`)."""
+        if self.quality is not None:
+            self.quality.score()
 
     def event(self, t_s: float, kind: str, **details: Any) -> None:
         """Log an event (mode change, fault, watchdog) with its time."""
@@ -108,11 +116,13 @@ class Recorder:
 
     def columns(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """The recorded trajectory and frame table as column arrays (as :func:`read_run` gives them)."""
+        self.settle_quality()
         return _columns(self.traj, TRAJ_COLUMNS), _columns(self.frames, FRAME_COLUMNS)
 
     def write(self, run_dir: Path, summary: dict[str, Any], timing: dict[str, Any],
               plots: Any | None = None) -> Path:
         """Write every file of the run directory; nothing is left half-written."""
+        self.settle_quality()
         with atomic_dir(run_dir) as tmp:
             (tmp / "profile.yaml").write_text(yaml.safe_dump(profile_to_dict(self.profile), sort_keys=False), encoding="utf-8")
             (tmp / "meta.json").write_text(_json_dumps(self.meta), encoding="utf-8")

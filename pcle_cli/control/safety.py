@@ -356,9 +356,8 @@ class SafetyMonitor:
         if type(frame) is np.ndarray and frame.dtype == np.float32 and frame.flags.c_contiguous and frame.size > 0:
             stats = np.zeros(4)
             rows = frame.reshape(-1, frame.shape[-1]) if frame.ndim >= 2 else frame.reshape(1, -1)
-            # the level as NumPy compares it with float32 pixels (a Python float is cast to float32);
-            # the column scratch is this call's own (the monitor may be called from another thread)
-            _sk.frame_statistics(rows, self._saturated_level_f32, np.empty((4, rows.shape[1])), stats)
+            # the level as NumPy compares it with float32 pixels (a Python float is cast to float32)
+            _sk.frame_statistics(rows, self._saturated_level_f32, stats)
             frame_sum = float(stats[0])
         else:
             frame_sum = _frame_sum(frame)

@@ -232,30 +232,27 @@ def joint_limits(cand, use_cand, q, q_cmd, lim, dt, use_q, reset_cmd, use_cmd, o
 
 
 @kernel
-def frame_statistics(img: np.ndarray, level: float, cols: np.ndarray, out: np.ndarray) -> None:
+def frame_statistics(img: np.ndarray, level: float, out: np.ndarray) -> None:
     """One pass over a frame's pixels (2-D float32, C-contiguous): the image guards' statistics and the mean.
 
     ``out`` (4,) gets ``[sum, sum of squares, min, count of pixels >= level]``, the sums in
-    float64 (``sum`` is non-finite whenever a pixel is). ``cols`` (4, width) is scratch: each
-    column's sums are accumulated down the rows, so the inner loop runs across a row with
-    independent accumulators and vectorises, and the column sums are then added in column order.
-    (Until issue 15's tenth round the sums ran in index order through one accumulator, whose
-    add-to-add latency bound the kernel: 39 against 16 us on a 181 x 181 frame. The sum's last
-    bits differ between the two orders; both are within the bound :func:`~pcle_cli.control.safety._std_below`
-    assumes, which holds for any order.) Replaces four NumPy passes
-    (:func:`pcle_cli.control.safety._frame_sum`, ``np.count_nonzero``, ``min``, the dot of
-    :func:`~pcle_cli.control.safety._std_below`) and the recorder's ``img.mean()``.
+    float64 (``sum`` is non-finite whenever a pixel is). Each column's sums are accumulated down
+    the rows, so the inner loop runs across a row with independent accumulators and vectorises,
+    and the column sums are then added in column order. (Until issue 15's tenth round the sums
+    ran in index order through one accumulator, whose add-to-add latency bound the kernel: 39
+    against 16 us on a 181 x 181 frame. The sum's last bits differ between the two orders; both
+    are within the bound :func:`~pcle_cli.control.safety._std_below` assumes, which holds for
+    any order.) The column sums are allocated here, of the rows' length: the optimiser then
+    knows that they do not overlap the frame (until the twelfth round they were the caller's
+    scratch, and the loop took 15-17 against 11-12 us, the same values). Replaces four NumPy
+    passes (:func:`pcle_cli.control.safety._frame_sum`, ``np.count_nonzero``, ``min``, the dot
+    of :func:`~pcle_cli.control.safety._std_below`) and the recorder's ``img.mean()``.
     """
     h, w = img.shape
-    s1 = cols[0]
-    s2 = cols[1]
-    lo = cols[2]
-    at = cols[3]
-    for j in range(w):
-        s1[j] = 0.0
-        s2[j] = 0.0
-        lo[j] = np.inf
-        at[j] = 0.0
+    s1 = np.zeros(w)
+    s2 = np.zeros(w)
+    lo = np.full(w, np.inf)
+    at = np.zeros(w)
     for i in range(h):
         row = img[i]
         for j in range(w):

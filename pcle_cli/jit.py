@@ -30,6 +30,11 @@ Rules the kernels follow:
   and the physics evict the caches between ticks (measured in issue 15's fourth round).
 - Each kernel keeps the Python code it replaced, or an equivalent reference, and a test that
   the two agree to rounding (``tests/test_kernels_*.py``).
+- A loop over an image that adds into per-column arrays allocates them itself, of the length
+  the loop runs over (``w`` of ``h, w = img.shape``). Passed in as arguments, LLVM must assume
+  that they may overlap the image and leaves the loop scalar; sized from another shape entry
+  (equal, but not known to be) it does the same. Measured in issue 15's twelfth round: the image
+  statistics 22 against 12 us on a 181 x 181 frame, CR's row loops 78 and 62 against 24 us.
 
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for a debugger; slow).
 """

@@ -42,3 +42,26 @@ def test_noise_free_sensor_is_exact() -> None:
     assert np.array_equal(s.measure(w), w)
     with pytest.raises(ValueError):
         s.measure([np.nan, 0, 0, 0, 0, 0])
+
+
+def test_readings_draw_the_noise_of_one_normal_draw_each_from_a_block() -> None:
+    from pcle_cli.sim.force_sensor import NOISE_BLOCK_N
+
+    cfg = CooperativeConfig()
+    sensor, ref = ForceSensor(cfg, np.random.default_rng(11)), np.random.default_rng(11)
+    ref.normal(0.0, 1.0, size=6)  # the bias, drawn at construction
+    for _ in range(NOISE_BLOCK_N + 3):  # across a block's end
+        got = sensor.next_normals().copy()
+        want = ref.normal(0.0, 1.0, size=6)
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    # measure() takes the next draws from the same block
+    sensor2, ref2 = ForceSensor(cfg, np.random.default_rng(12)), np.random.default_rng(12)
+    bias = ref2.normal(0.0, 1.0, size=6) * np.array([cfg.force_bias_n] * 3 + [cfg.torque_bias_nm] * 3)
+    w = np.array([0.1, -0.2, 0.3, 0.0, 0.001, -0.002])
+    reading = sensor2.measure(w)
+    noise = ref2.normal(0.0, 1.0, size=6)
+    std = np.array([cfg.force_noise_n] * 3 + [cfg.torque_noise_nm] * 3)
+    res = np.array([cfg.force_resolution_n] * 3 + [cfg.torque_resolution_nm] * 3)
+    x = w + bias + noise * std
+    want = np.where(res > 0, np.rint(x / np.where(res > 0, res, 1.0)) * res, x)
+    assert np.array_equal(reading, want)

@@ -21,6 +21,11 @@ Array = NDArray[np.float64]
 _HUGE = 1e300
 
 
+#: Readings whose noise draws a sensor takes from its generator at once (assumption: 256 readings
+#: are 1.3 s at the control rate, 12 kB).
+NOISE_BLOCK_N = 256
+
+
 class NoisyQuantisedSensor:
     """Per-axis ``quantise(true + bias + noise)`` (the model of every force sensor here).
 
@@ -37,6 +42,24 @@ class NoisyQuantisedSensor:
         self._n = self.noise_std.size
         self.resolution = resolution
         self.bias = rng.normal(0.0, 1.0, size=self._n) * np.array(bias_std, dtype=float).reshape(self._n)
+        self._normals = np.zeros((0, self._n))  # the readings' draws, a block ahead (:meth:`next_normals`)
+        self._normal_row = 0
+
+    def next_normals(self) -> Array:
+        """The next reading's standard normals, one per axis (a row of a block: do not modify it).
+
+        The values of ``rng.normal(0.0, 1.0, size=n)`` at each reading: a block of
+        :data:`NOISE_BLOCK_N` readings is drawn at once (the generator fills it in the same order
+        as the readings' draws one by one) and put through ``normal``'s own ``0 + 1 z``. Drawn
+        singly, a reading's six normals cost about 1.5 us, 0.3 us from the block (measured in issue
+        15's twelfth round). The generator is this sensor's alone, so no other draw moves.
+        """
+        i = self._normal_row
+        if i >= self._normals.shape[0]:
+            self._normals = 0.0 + 1.0 * self._rng.standard_normal((NOISE_BLOCK_N, self._n))
+            i = 0
+        self._normal_row = i + 1
+        return self._normals[i]
 
     @property
     def resolution(self) -> Array:
@@ -60,7 +83,7 @@ class NoisyQuantisedSensor:
         # finite values below 1e300 have a finite sum in any order; others ask NumPy
         if not (math.isfinite(sum(w)) and -_HUGE < min(w) and max(w) < _HUGE) and not np.isfinite(np.sum(w)):
             raise ValueError(f"{type(self).__name__}.measure: the true value must be finite")
-        noise = self._rng.normal(0.0, 1.0, size=self._n).tolist()
+        noise = self.next_normals().tolist()
         out = []
         for wi, bi, ni, si, res in zip(w, self.bias.tolist(), noise, self.noise_std.tolist(), self._res_list):
             x = wi + bi + ni * si

@@ -130,7 +130,7 @@ class HandleDevice:
         # not depend on where the handle is, only on how fast it moves
         r = robot.tip_pose()[1]
         v = robot.tip_velocity()[0]
-        noise = sensor._rng.normal(0.0, 1.0, size=6)
+        noise = sensor.next_normals()
         reading = np.empty(6)  # a new array each tick: the loop keeps readings
         if handle_device_tick(intent.v_lateral_m_s, intent.v_axial_m_s, intent.tremor_m, intent.tremor_v_m_s,
                               intent.motor_noise, intent.hand_gain, dt_s, v, r, noise, self._lead, self._par,

@@ -244,9 +244,10 @@ def frame_statistics(img: np.ndarray, level: float, out: np.ndarray) -> None:
     are within the bound :func:`~pcle_cli.control.safety._std_below` assumes, which holds for
     any order.) The column sums are allocated here, of the rows' length: the optimiser then
     knows that they do not overlap the frame (until the twelfth round they were the caller's
-    scratch, and the loop took 15-17 against 11-12 us, the same values). Replaces four NumPy
-    passes (:func:`pcle_cli.control.safety._frame_sum`, ``np.count_nonzero``, ``min``, the dot
-    of :func:`~pcle_cli.control.safety._std_below`) and the recorder's ``img.mean()``.
+    scratch, and the pass took 22-23 against 12-17 us warm, 25 against 19-20 us in the loop, the
+    same values). Replaces four NumPy passes (:func:`pcle_cli.control.safety._frame_sum`,
+    ``np.count_nonzero``, ``min``, the dot of :func:`~pcle_cli.control.safety._std_below`) and
+    the recorder's ``img.mean()``.
     """
     h, w = img.shape
     s1 = np.zeros(w)

@@ -324,7 +324,7 @@ class FramePipeline:
     """
 
     def __init__(self, imager: Any, injector: Any, monitor: Any, worker: bool, max_in_flight: int = 4,
-                 max_frame_px: int = 512) -> None:
+                 max_frame_px: int = 512, defer_quality: bool = False) -> None:
         self.worker = bool(worker) and _worker_possible()
         self._args = (imager, injector, monitor)
         self._slots_n = max(2, int(max_in_flight) + 2)
@@ -338,7 +338,7 @@ class FramePipeline:
         self._pending: list[tuple[int, tuple[Any, ...], float, bool]] = []
         #: Made here, a quality frame comes back ``quality_pending`` (its owner scores it later:
         #: :class:`QualityBatch`); the worker scores them itself.
-        self.defer_quality = False
+        self.defer_quality = bool(defer_quality)
 
     def submit(self, inputs: tuple[Any, ...], t_s: float, quality: bool, keep: bool = True) -> FrameJob:
         """Start the frame of ``inputs`` (:meth:`World.frame_inputs`) taken at ``t_s``.

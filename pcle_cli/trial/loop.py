@@ -196,7 +196,9 @@ class Trial:
             "framework": self.spec.name, "seed": options.seed, "axial_variant": options.axial_variant
             if self.framework.axial == "autofocus" else None,
             "prior": None if options.prior is None else str(getattr(options.prior, "source", "given")),
-            **options.extra_meta})
+            **options.extra_meta},
+            # frames made in this process leave their quality scores to a batch, filled before the table is read
+            quality=QualityBatch(FRAME_COLUMNS.index("cpbd"), FRAME_COLUMNS.index("mbm")))
         self.world.contact.on_event = self.recorder.event  # contact episodes (truth) in events.jsonl
         # Safety monitor between framework and QP; faults perturb the input streams only.
         self.injected = tuple(sorted(parse_faults(profile.safety.faults) + tuple(options.faults), key=lambda f: f.t_s))
@@ -215,10 +217,7 @@ class Trial:
         self.frames = FramePipeline(self.world.imager, self.injector, self.monitor,
                                     worker=options.frame_worker and self.latency_ticks > 0,
                                     max_in_flight=self.latency_ticks // self.rates.imaging_every + 2,
-                                    max_frame_px=int(profile.imaging.frame_px))
-        # Frames made here leave their quality scores to a batch the recorder fills before it is read.
-        self.frames.defer_quality = True
-        self.recorder.quality = QualityBatch(FRAME_COLUMNS.index("cpbd"), FRAME_COLUMNS.index("mbm"))
+                                    max_frame_px=int(profile.imaging.frame_px), defer_quality=True)
         self.wrench = np.zeros(6)
         self.wrench_t_s = -1.0
         self.mtm_p: np.ndarray | None = None

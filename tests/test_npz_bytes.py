@@ -65,3 +65,20 @@ def test_write_npz_uses_zip64_past_the_classic_limit(tmp_path, monkeypatch) -> N
     assert versions == [45, 20, 20]  # frames (1,938 bytes) past the patched limit; the small ones classic
     with np.load(tmp_path / "f.npz") as got:
         assert all(np.array_equal(got[k], v) for k, v in arrays.items())
+
+
+def test_write_npz_deflates_at_its_level(tmp_path) -> None:
+    """Each entry is deflated at NPZ_DEFLATE_LEVEL (fails if the ZipInfo's level is not set: zipfile's default is 6)."""
+    import zlib
+
+    frames = np.random.default_rng(0).integers(0, 256, (4, 64, 64), dtype=np.uint8)  # noise: the levels differ
+    write_npz(tmp_path / "f.npz", {"frames": frames})
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, frames, allow_pickle=False)
+    sizes = {}
+    for level in (recorder.NPZ_DEFLATE_LEVEL, 6):
+        z = zlib.compressobj(level, zlib.DEFLATED, -15)
+        sizes[level] = len(z.compress(buf.getvalue()) + z.flush())
+    assert sizes[recorder.NPZ_DEFLATE_LEVEL] != sizes[6]
+    with zipfile.ZipFile(tmp_path / "f.npz") as zf:
+        assert zf.getinfo("frames.npy").compress_size == sizes[recorder.NPZ_DEFLATE_LEVEL]

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pcle_cli.studies.paper_values import STUDY_TUKEY_PAIRS
@@ -235,3 +236,37 @@ def test_the_study_takes_the_diagnostics_its_jobs_read_back(tiny_study: tuple[Pa
     assert result["diagnostics"] is not None
     assert result["diagnostics"] == runs.read_diagnostics(job.run_dir)
     assert "diagnostics" not in trial_task(replace(job, diagnostics=False))
+
+
+def test_trial_diagnostics_from_memory_are_the_files_values(tmp_path: Path) -> None:
+    """The diagnostics a study job takes from the trial's memory equal those read back from its files,
+    signed zeros included (the CSV writes ``-0.0`` as ``0``): fails if the canonicalisation is dropped."""
+    import pcle_cli.trial.runs as runs
+    from pcle_cli.trial.loop import Trial, TrialOptions, write_run
+    from pcle_cli.trial.recorder import TRAJ_COLUMNS
+
+    base = Profile()
+    prof = base.model_copy(update={"task": base.task.model_copy(update={"side_mm": 0.2})})
+    trial = Trial(prof, TrialOptions(framework="cooperative", seed=3, duration_s=0.5, frame_worker=False))
+    try:
+        result = trial.run()
+        # the case the canonicalisation is for: a zero whose sign the text loses, where the diagnostics read
+        rows = trial.recorder.traj
+        for i in range(0, len(rows), 7):
+            for c in ("tip_x_m", "clearance_m", "t_s"):
+                if rows[i][TRAJ_COLUMNS.index(c)] == 0.0:
+                    rows[i][TRAJ_COLUMNS.index(c)] = -0.0
+        rows[5][TRAJ_COLUMNS.index("tip_y_m")] = -0.0
+        out = write_run(trial, result, tmp_path / "run", figures=False)
+    finally:
+        trial.close()
+    from pcle_cli.trial.recorder import read_run
+
+    written = read_run(out).traj
+    in_memory = runs.trajectory_as_written(trial)
+    assert set(in_memory) == set(written)
+    for c in written:  # the same bits (NaN compared as NaN), the signs of zero included
+        a, b = in_memory[c], written[c]
+        assert np.array_equal(np.signbit(a), np.signbit(b)) and np.array_equal(a, b, equal_nan=True), c
+    ttf = result.metrics.as_dict().get("time_to_focus_s")
+    assert runs.trial_diagnostics(trial, ttf) == runs.read_diagnostics(out)

@@ -152,7 +152,7 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
     """
     import tempfile
 
-    from pcle_cli.trial.runs import load_prior_file, read_diagnostics, run_one
+    from pcle_cli.trial.runs import load_prior_file, run_one
 
     prof = build_profile(job.profile)
     registration = scan["registration"] if (job.register_to is not None and scan is not None) else None
@@ -165,11 +165,11 @@ def trial_task(job: Job, scan: dict[str, Any] | None = None) -> dict[str, Any]:
             prior = load_prior_file(Path(tmp) / "prior.yaml")
         # a frame worker only when this process runs the study's jobs one at a time (frame_worker_default)
         out = run_one(prof, job.framework, job.seed, Path(tmp) / "run", prior=prior, axial_variant=job.axial_variant,
-                      figures=job.figures)
+                      figures=job.figures, diagnostics=job.diagnostics)
         files = read_tree(Path(out["run_dir"]))
-        # the study's truth diagnostics, read back from the files as the client would read them
-        # (here, in parallel, instead of serially after the last job)
-        extra = {"diagnostics": read_diagnostics(out["run_dir"])} if job.diagnostics else {}
+        # the study's truth diagnostics, the values the client would read back from the files
+        # (here, in parallel, instead of serially after the last job; from the trial's memory)
+        extra = {"diagnostics": out["diagnostics"]} if job.diagnostics else {}
     summary = json.loads(files["summary.json"].decode("utf-8"))
     record = {"label": job.label, "key": list(job.key), "framework": job.framework, "seed": job.seed,
               "run_dir": job.run_dir, "axial": out["axial"], "registration": registration,

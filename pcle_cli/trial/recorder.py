@@ -160,6 +160,12 @@ class RunData:
 NPZ_CLASSIC_MAX_BYTES = 2**31 - 1 - 2**16
 
 
+#: zlib level of frames.npz's entries (assumption: the sampled frames are fibre-bundle noise, which
+#: deflate shrinks little: 90 frames of 181 x 181 px took 106 ms at numpy's level 6 and 46 ms at
+#: level 1, for 1.76 and 1.87 MB; a study writes 56 of these files, issue 15, thirteenth round).
+NPZ_DEFLATE_LEVEL = 1
+
+
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Write ``arrays`` as a compressed ``.npz`` (what ``numpy.load`` reads) whose bytes depend on the data only.
 
@@ -167,13 +173,20 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     wrote those differently between patch releases: a run's ``frames.npz`` from Python 3.11.2
     and 3.11.7 held the same arrays with different headers (issue 15, ninth round). Here each
     entry is a classic zip entry (ZIP64 only past :data:`NPZ_CLASSIC_MAX_BYTES`), dated
-    1980-01-01 like numpy's, made on "Unix" whatever the OS, deflated at zlib's default level as numpy does.
+    1980-01-01 like numpy's, made on "Unix" whatever the OS, deflated at
+    :data:`NPZ_DEFLATE_LEVEL` (numpy's level, 6, until the thirteenth round of issue 15: the
+    same arrays, in a file about 6 % larger).
     """
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for name, value in arrays.items():
             arr = np.asanyarray(value)
             info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
+            # a ZipInfo given to open() keeps its own level (public as compress_level from CPython 3.13)
+            if hasattr(zipfile.ZipInfo, "compress_level"):
+                info.compress_level = NPZ_DEFLATE_LEVEL  # type: ignore[attr-defined]
+            else:
+                info._compresslevel = NPZ_DEFLATE_LEVEL  # type: ignore[attr-defined]
             info.create_system = 3  # "Unix" on every OS (zipfile's default is 0 on Windows)
             info.external_attr = 0o100644 << 16  # a regular file, rw-r--r--
             with zf.open(info, "w", force_zip64=arr.nbytes > NPZ_CLASSIC_MAX_BYTES) as f:

@@ -31,8 +31,11 @@ def run_one(profile: Profile, framework: str, seed: int, run_dir: Path, *, prior
             axial_variant: str = "combined", duration_s: float | None = None,
             start_clearance_um: float | None = None, path_file: str | None = None, realtime: bool = False,
             on_progress: Callable[[float, float], None] | None = None, figures: bool = True,
-            frame_worker: bool | None = None) -> dict[str, Any]:
+            frame_worker: bool | None = None, diagnostics: bool = False) -> dict[str, Any]:
     """Run one trial, write its run directory (with its figures when ``figures``) and return the run summary for the CLI.
+
+    ``diagnostics``: add the run's truth diagnostics (``"diagnostics"``: :func:`trial_diagnostics`,
+    the values :func:`read_diagnostics` reads back from the files, without parsing them).
 
     ``frame_worker``: make the frames in a worker process (:mod:`pcle_cli.trial.frame_pipeline`;
     the same run either way); ``None`` chooses it when the process may use two CPUs, the run
@@ -61,7 +64,10 @@ def run_one(profile: Profile, framework: str, seed: int, run_dir: Path, *, prior
     note = None
     if trial.framework.axial == "autofocus" and prior is None:
         note = "no --prior given: the hybrid framework used Algorithm 1 (image optimizer) alone"
-    return run_outcome(trial, result, out_dir, note=note)
+    outcome = run_outcome(trial, result, out_dir, note=note)
+    if diagnostics:
+        outcome["diagnostics"] = trial_diagnostics(trial, outcome["metrics"].get("time_to_focus_s"))
+    return outcome
 
 
 def prior_meta(prior: Any | None) -> dict[str, Any]:
@@ -117,6 +123,25 @@ def read_diagnostics(run_dir: str | Path) -> dict[str, Any] | None:
     except PcleInputError:
         return None
     return run_diagnostics(run, run.summary["metrics"].get("time_to_focus_s"))
+
+
+def trial_diagnostics(trial: Trial, time_to_focus_s: float | None) -> dict[str, Any]:
+    """:func:`run_diagnostics` of a finished trial from its recorder's memory, as its files hold the values.
+
+    ``trajectory.csv`` writes each value's shortest round-trip text, and integral values as
+    integers: reading it back gives the same floats, except that ``-0.0`` comes back as ``0.0``
+    (written ``0``). Adding ``0.0`` does the same to the columns in memory, so the diagnostics
+    are those of :func:`read_diagnostics` without writing, reading and parsing the tables
+    (about 0.2 s for a 140 s trial; ``tests/test_study.py`` holds the two equal).
+    """
+    ttf = None if time_to_focus_s is None else float(time_to_focus_s)
+    return diagnostics_of_columns(trajectory_as_written(trial), 1.0 / trial.profile.loop.control_hz, ttf).as_dict()
+
+
+def trajectory_as_written(trial: Trial) -> dict[str, Any]:
+    """The trial's trajectory columns with the values ``trajectory.csv`` gives back (bit for bit)."""
+    traj, _ = trial.recorder.columns()
+    return {k: v + 0.0 for k, v in traj.items()}  # -0.0 -> 0.0, as the CSV text gives it back
 
 
 def run_diagnostics(run: RunData, time_to_focus_s: float | None) -> dict[str, Any]:

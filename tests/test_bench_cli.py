@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -67,3 +68,21 @@ def test_startup_stage_runs_a_whole_process(tmp_path) -> None:
     start = bench.discover()["startup"].setup()
     assert start.min_calls == 5
     assert start() == 0
+
+
+def test_study_job_stage_runs_a_whole_job(monkeypatch) -> None:
+    """The job stage builds, runs and writes a trial and takes its diagnostics, as a study's worker does."""
+    from pcle_cli.trial import loop_bench
+
+    monkeypatch.setattr(loop_bench, "STUDY_JOB_S", 0.2)
+    job = bench.discover()["study_job"].setup()
+    try:
+        assert job.min_calls == 5
+        out = job()
+        assert out["diagnostics"] is not None and out["frame_worker"] is False
+        assert (Path(out["run_dir"]) / "COMPLETE").exists() and not (Path(out["run_dir"]) / "cr.png").exists()
+        again = job()  # the same folder, written again
+        assert again["metrics"] == out["metrics"]
+    finally:
+        job.close()
+    assert not Path(out["run_dir"]).exists()

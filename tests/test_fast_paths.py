@@ -274,8 +274,21 @@ def test_vectorised_csv_equals_row_by_row_formatting() -> None:
     a[:, -1] = rng.integers(0, 5, 500)
     a[:, 2] = np.round(a[:, 2])
     a[5, 5], a[6, 6], a[7, 7], a[8, 8], a[9, 9], a[10, 10] = -0.0, np.inf, 1e15, 1e16, -3.0, -np.inf
+    # values repeated down their columns (written once, their text reused): whole rows, runs in
+    # some columns, and repeats that differ only in the sign of zero or that are NaN
+    a[100:140] = a[99]
+    a[200:260, 0:4] = a[199, 0:4]
+    a[300:305, 1] = -0.0
+    a[305:310, 1] = 0.0
+    a[310:315, 1] = np.nan
+    a[315:320, 2] = 7.0
+    a[320:330, 4] = [0.1, 0.1, -0.1, -0.1, 0.1, 1.0, 1.0, 2.5, 2.5, 1e15]
     expected = ",".join(TRAJ_COLUMNS) + "\n" + "".join(",".join(_fmt(v) for v in row) + "\n" for row in a)
     assert _csv_text(TRAJ_COLUMNS, a) == expected
+    for part in (a[:1], a[:2], a[99:101], np.full((3, k), np.nan), np.zeros((4, k))):
+        assert _csv_text(TRAJ_COLUMNS, part) == ",".join(TRAJ_COLUMNS) + "\n" + "".join(
+            ",".join(_fmt(v) for v in row) + "\n" for row in part)
+    assert _csv_text(TRAJ_COLUMNS, np.asfortranarray(a)) == expected  # any memory layout
     assert _csv_text(TRAJ_COLUMNS, np.zeros((0, k))) == ",".join(TRAJ_COLUMNS) + "\n"
 
 

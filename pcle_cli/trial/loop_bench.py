@@ -16,6 +16,11 @@
   lens poses of that trial.
 - ``startup``: a whole ``pcle run`` process of 0.01 s (the shortest it takes, 6 physics ticks): interpreter and imports,
   profile, world and first tick, then the run directory written (figures included).
+- ``study_job``: one trial of :data:`STUDY_JOB_S` simulated seconds as a study's worker runs it
+  (participant 0's operator, hybrid teleop, one CPU): the trial built, run, its run directory
+  written without figures and its truth diagnostics taken. The loop stages leave out what a job
+  costs around its loop, which was 19-31 % of a study trial's CPU before the thirteenth round of
+  issue 15 (writing and reading back the tables); this row shows it.
 """
 
 from __future__ import annotations
@@ -147,6 +152,33 @@ def _setup_startup() -> Callable[[], object]:
     return start
 
 
+#: Simulated seconds of the ``study_job`` stage's trial (assumption: long enough that its tables
+#: weigh against its loop about as in a study's trials, which run 58-180 s, short enough to time
+#: five of them in a few seconds; its fixed cost, about 0.12 s to build the trial, weighs more).
+STUDY_JOB_S = 10.0
+
+
+def _setup_study_job() -> Callable[[], object]:
+    from pathlib import Path
+
+    from pcle_cli.operator.population import draw_user
+    from pcle_cli.trial.runs import run_one
+
+    base = load_profile()
+    prof = base.model_copy(update={"operator": draw_user(base.operator, 0, 0)})
+    tmp = tempfile.mkdtemp(prefix="pcle_bench_job_")
+    run_dir = Path(tmp) / "run"
+
+    def job() -> object:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        return run_one(prof, "hybrid-teleop", 0, run_dir, duration_s=STUDY_JOB_S, figures=False, frame_worker=False,
+                       diagnostics=True)
+
+    job.min_calls = 5  # type: ignore[attr-defined]
+    job.close = lambda: shutil.rmtree(tmp, ignore_errors=True)  # type: ignore[attr-defined]
+    return job
+
+
 #: Timed stages for ``pcle bench`` (name -> (setup, description)); ``pcle_cli.bench`` collects them.
 BENCH_STAGES = {
     "control_tick": (_setup_control_tick, "the whole control tick as the loop runs it (hybrid-teleop): operator, devices, observation, safety, framework, QP, truth"),
@@ -155,4 +187,5 @@ BENCH_STAGES = {
     "physics_step": (_setup_physics_step, "one World.step (SHER command path, PyBullet, MTM) at a hybrid-teleop trial's joint targets"),
     "clearance": (_setup_clearance, "one clearance ray query (cache miss) at a hybrid-teleop trial's lens poses"),
     "startup": (_setup_startup, "a whole `pcle run` process of 0.01 s (6 ticks): start, imports, world, first tick, run directory written"),
+    "study_job": (_setup_study_job, f"one {STUDY_JOB_S:g} s trial as a study's worker runs it: built, run, run directory written, diagnostics taken (divide by {STUDY_JOB_S:g} for a simulated second)"),
 }

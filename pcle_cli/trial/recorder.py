@@ -56,22 +56,33 @@ def _json_dumps(obj: Any) -> str:
 def _csv_text(columns: tuple[str, ...], rows: np.ndarray) -> str:
     """CSV text of float rows, each value as :func:`_fmt` writes it, built in whole-array steps.
 
-    One ``repr`` of the whole list gives every float's shortest round-trip text in C (what
-    ``repr(float)`` gives one by one); integer values below 1e15 are then written as integers.
+    One ``repr`` of a whole list gives every float's shortest round-trip text in C (what
+    ``repr(float)`` gives one by one); integer values below 1e15 are written as integers. A value
+    with the same bits as the one above it in its column (a joint at rest, a held mode: about half
+    of a trajectory's values) takes that value's text instead of being written again: CPython's
+    float ``repr`` (about 0.4 us a value) is what the text costs (issue 15, thirteenth round).
     """
     rows = np.asarray(rows, dtype=float).reshape(-1, len(columns))
     head = ",".join(columns) + "\n"
     if rows.size == 0:
         return head
-    flat = rows.ravel()
+    n, k = rows.shape
     with np.errstate(invalid="ignore"):
-        is_int = np.isfinite(flat) & (flat == np.floor(flat)) & (np.abs(flat) < 1e15)
-    out = repr(flat.tolist())[1:-1].split(", ")
-    idx = np.flatnonzero(is_int).tolist()
-    if idx:
-        for i, text in zip(idx, repr(flat[is_int].astype(np.int64).tolist())[1:-1].split(", ")):
-            out[i] = text
-    k = len(columns)
+        is_int = (np.isfinite(rows) & (rows == np.floor(rows)) & (np.abs(rows) < 1e15)).ravel()
+    bits = np.ascontiguousarray(rows).view(np.int64)  # bits, not values: -0.0 and 0.0, NaNs
+    new = np.ones((n, k), dtype=bool)
+    np.not_equal(bits[1:], bits[:-1], out=new[1:])
+    flat, fresh = rows.ravel(), new.ravel()
+    text = np.empty(n * k, dtype=object)
+    floats, ints = fresh & ~is_int, fresh & is_int
+    if floats.any():
+        text[floats] = repr(flat[floats].tolist())[1:-1].split(", ")
+    if ints.any():
+        text[ints] = repr(flat[ints].astype(np.int64).tolist())[1:-1].split(", ")
+    # a repeated value: the text of the last fresh one in its column (row 0 is always fresh)
+    src = np.where(new, np.arange(n)[:, None], 0)
+    np.maximum.accumulate(src, axis=0, out=src)
+    out = text[(src * k + np.arange(k)).ravel()].tolist()
     return head + "\n".join([",".join(out[i:i + k]) for i in range(0, len(out), k)]) + "\n"
 
 

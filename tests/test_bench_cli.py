@@ -77,7 +77,7 @@ def test_study_job_stage_runs_a_whole_job(monkeypatch) -> None:
     monkeypatch.setattr(loop_bench, "STUDY_JOB_S", 0.2)
     job = bench.discover()["study_job"].setup()
     try:
-        assert job.min_calls == 5
+        assert job.min_calls == 3
         out = job()
         assert out["diagnostics"] is not None and out["frame_worker"] is False
         assert (Path(out["run_dir"]) / "COMPLETE").exists() and not (Path(out["run_dir"]) / "cr.png").exists()

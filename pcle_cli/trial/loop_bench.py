@@ -153,9 +153,10 @@ def _setup_startup() -> Callable[[], object]:
 
 
 #: Simulated seconds of the ``study_job`` stage's trial (assumption: long enough that its tables
-#: weigh against its loop about as in a study's trials, which run 58-180 s, short enough to time
-#: five of them in a few seconds; its fixed cost, about 0.12 s to build the trial, weighs more).
-STUDY_JOB_S = 10.0
+#: weigh against its loop as in a study's trials, which run 58-180 s (at 10 s the change they
+#: measure was inside the host's noise), short enough to time three after three warm-ups in about
+#: 10 s; its fixed cost, about 0.12-0.15 s to build the trial, weighs a little more than in a study).
+STUDY_JOB_S = 30.0
 
 
 def _setup_study_job() -> Callable[[], object]:
@@ -174,7 +175,7 @@ def _setup_study_job() -> Callable[[], object]:
         return run_one(prof, "hybrid-teleop", 0, run_dir, duration_s=STUDY_JOB_S, figures=False, frame_worker=False,
                        diagnostics=True)
 
-    job.min_calls = 5  # type: ignore[attr-defined]
+    job.min_calls = 3  # type: ignore[attr-defined]
     job.close = lambda: shutil.rmtree(tmp, ignore_errors=True)  # type: ignore[attr-defined]
     return job
 

@@ -126,6 +126,18 @@ def test_perception_is_delayed_and_noisy() -> None:
     assert per.percept(6.7).has_image is False
 
 
+def test_looks_at_one_frame_are_the_looks_one_by_one() -> None:
+    """Familiarisation's batched looks give look()'s values bit for bit, across a refill of the draws,
+    and leave the draws where n looks leave them (fails if a look's draws or their order change)."""
+    cfg = OperatorConfig(weber_fraction=0.1, brightness_noise=0.02)
+    a, b = Perception(cfg, np.random.default_rng(4)), Perception(cfg, np.random.default_rng(4))
+    for frame, n in ((textured_frame(690.0), 5), (textured_frame(1200.0), 700), (textured_frame(0.0), 3)):
+        one_by_one = [a.look(frame) for _ in range(n)]
+        assert b.looks(frame, n) == one_by_one
+    assert a._normal.next() == b._normal.next()
+    assert b.looks(textured_frame(690.0), 0) == []
+
+
 def test_pursuit_goes_round_and_reports_done() -> None:
     cfg = OperatorConfig(tremor_um=0.0, drift_um=0.0)
     path = TaskPath.triangle(np.zeros(2), 1.5e-3)

@@ -301,7 +301,7 @@ class Operator:
         n = self.cfg.practice_looks_n
         looks = []
         for frame in practice_frames:
-            seen = [self.perception.look(frame) for _ in range(n)]
+            seen = self.perception.looks(frame, n)  # the values of n calls of look(frame)
             looks.append((sum(s for s, _ in seen) / n, sum(b for _, b in seen) / n))
         if not looks:
             return

@@ -246,6 +246,25 @@ class Perception:
         self._normal._ensure(2)
         return float(sharp), float(min(max(bright, 0.0), 1.0))
 
+    def looks(self, frame: np.ndarray, n: int) -> list[tuple[float, float]]:
+        """``n`` looks at the same ``frame``: the values of ``[look(frame) for _ in range(n)]``.
+
+        The impression before noise is a function of the frame alone, so it is made once and
+        each look adds its own two draws, in :meth:`look`'s order (familiarisation looks at each
+        practice frame several times: the spectrum was the cost of every look).
+        """
+        sharp0 = self.vision.log_percept(frame)
+        bright0 = self._brightness(frame)
+        w, noise = self.cfg.weber_fraction, self.cfg.brightness_noise
+        draws = self._normal
+        out = []
+        for _ in range(int(n)):
+            sharp = sharp0 + w * draws.next()
+            bright = bright0 + noise * draws.next()
+            draws._ensure(2)  # as look() leaves the array
+            out.append((float(sharp), float(min(max(bright, 0.0), 1.0))))
+        return out
+
     def see(self, t_s: float, frame: np.ndarray | None, frame_t_s: float, frame_cr: float, tip_p_m: np.ndarray) -> None:
         """Look at the screen and through the microscope at time ``t_s``.
 

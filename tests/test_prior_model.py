@@ -206,3 +206,23 @@ def test_region_refuses_bad_vertices() -> None:
         Region(np.array([[0, 0], [1e-3, 1e-3], [2e-3, 2e-3]]))
     with pytest.raises(ModelError, match=r"\(N, 2\)"):
         Region(np.zeros((4, 3)))
+
+
+def test_region_point_queries_do_not_import_matplotlib() -> None:
+    """A run with a prior asks the region one point per tick: matplotlib (0.2-0.3 s to import) stays
+    out of it; an array query still gets matplotlib's answer (fails if the Path is made eagerly)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from pcle_cli.focus.region import Region\n"
+        "r = Region.equilateral_triangle(3e-3)\n"
+        "assert r.contains(0.0, 0.0, 1e-4) and not r.contains(5e-3, 0.0, 1e-4)\n"
+        "assert 'matplotlib' not in sys.modules, 'a point query imported matplotlib'\n"
+        "import numpy as np\n"
+        "got = r.contains(np.array([0.0, 5e-3]), np.array([0.0, 0.0]))\n"
+        "assert got.tolist() == [True, False] and 'matplotlib' in sys.modules\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr

@@ -9,6 +9,7 @@ count as inside).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -39,9 +40,20 @@ class Region:
             raise ModelError("region: the polygon has zero area (vertices on a line or repeated)")
         self.vertices_m = v
         self._verts_l: list[tuple[float, float]] = [(float(a), float(b)) for a, b in v]
-        from matplotlib.path import Path  # imported here: matplotlib costs ~0.3 s at start-up
+        self._path: Any = None  # matplotlib's Path of the polygon, made by the first array query
 
-        self._path = Path(np.vstack([v, v[:1]]), closed=True)
+    def _polygon_path(self) -> Any:
+        """matplotlib's closed ``Path`` of the polygon, for :meth:`contains` on arrays.
+
+        Made on first use: importing matplotlib costs about 0.2-0.3 s, and a run with a prior
+        asks only the one-point question of every control tick (:meth:`_contains_point`).
+        """
+        if self._path is None:
+            from matplotlib.path import Path
+
+            v = self.vertices_m
+            self._path = Path(np.vstack([v, v[:1]]), closed=True)
+        return self._path
 
     @staticmethod
     def _area(v: np.ndarray) -> float:
@@ -105,7 +117,7 @@ class Region:
             return self._contains_point(x_m, y_m, margin_m)
         xa, ya = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
         pts = np.column_stack([xa.ravel(), ya.ravel()])
-        inside = self._path.contains_points(pts)
+        inside = self._polygon_path().contains_points(pts)
         if margin_m > 0:
             inside |= self.boundary_distance_m(pts[:, 0], pts[:, 1]) <= margin_m
         out = inside.reshape(xa.shape)

@@ -47,3 +47,24 @@ def nap(x: int) -> int:
 
     time.sleep(0.05)
     return x
+
+
+def leave_file(arg: tuple[str, float]) -> str:
+    """Sleep, then write a file (work left behind for a task that comes ``after`` this one)."""
+    import time
+
+    path, delay_s = arg
+    time.sleep(delay_s)
+    Path(path).write_text("drawn\n")
+    return "result nobody takes"
+
+
+def find_file(path: str) -> bool:
+    """Whether the file is there (takes its payload alone: an ``after`` result passed to it is a TypeError)."""
+    return os.path.exists(path)
+
+
+def find_file_plus(arg: tuple[str, int], dep: int) -> tuple[bool, int]:
+    """The file's presence and ``x + dep`` (one real need, one ``after``)."""
+    path, x = arg
+    return os.path.exists(path), x + dep

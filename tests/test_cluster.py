@@ -109,7 +109,7 @@ def test_local_cluster_is_byte_identical_to_jobs_1(reference: tuple[Path, dict[s
     assert _tree(tmp_path / "s") == _tree(ref_dir)  # run directories, records, priors, figures, study.json
     t = got["timing"]
     assert t["engine"] == "dask-local" and t["workers"] == 2 and t["failed"] == 0
-    assert t["wall_s"] > 0 and t["cpu_s"] > 0 and len(t["jobs"]) == 12  # 8 trials + 4 registration scans
+    assert t["wall_s"] > 0 and t["cpu_s"] > 0 and len(t["jobs"]) == 14  # 8 trials + 4 registration scans + 2 textures
     assert all(j["wall_s"] >= 0 and j["worker"] for j in t["jobs"].values())
     assert json.loads((tmp_path / "s" / "timing.json").read_text())["jobs"] == t["jobs"]
     assert "timing" not in json.loads((tmp_path / "s" / "study.json").read_text())
@@ -134,7 +134,7 @@ class _Killer(threading.Thread):
             now = time.monotonic()
             for addr, keys in running.items():
                 for key in keys:
-                    if key.endswith("scan") or addr not in pids:
+                    if key.endswith(("scan", "texture")) or addr not in pids:
                         continue
                     if now - seen.setdefault(key, now) > 0.3:
                         os.kill(pids[addr], signal.SIGKILL)
@@ -209,7 +209,8 @@ def test_interrupted_study_loses_a_job_then_resumes_on_a_cluster_with_a_worker_k
     got = json.loads(res.stdout)
     assert killer.killed is not None and killer.killed.endswith(BROKEN.replace(" ", "_")), killer.killed
     assert got["timing"]["engine"] == "dask-scheduler" and got["timing"]["resumed_trials"] == 7
-    assert list(got["timing"]["jobs"]) == [BROKEN]  # finished trials and scans are not run again
+    # finished trials and scans are not run again (the missing trial's participant's texture task is: a cache lookup)
+    assert list(got["timing"]["jobs"]) == [BROKEN, "u01 texture"]
     for p, st in kept.items():
         now = p.stat()
         assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns), p

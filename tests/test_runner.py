@@ -15,7 +15,7 @@ import pytest
 from pcle_cli.errors import PcleInputError
 from pcle_cli.studies.runner import RunnerSpec, Task, probe, ranks, run_tasks, runner_spec
 
-from job_support import always_fail, fail_once, kill_once, plus, square
+from job_support import always_fail, fail_once, find_file, find_file_plus, kill_once, leave_file, plus, square
 
 
 def test_rank_is_the_longest_chain_to_the_end() -> None:
@@ -43,6 +43,30 @@ def test_inline_runs_longest_chain_first_and_passes_needs() -> None:
     assert report.failures == [] and sorted(report.done) == sorted(got)
     t = report.timing()
     assert t["engine"] == "inline" and t["workers"] == 1 and set(t["jobs"]) == set(got)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_after_waits_for_the_work_left_behind_without_taking_its_result(tmp_path: Path, jobs: int) -> None:
+    """A task ``after`` another starts once it has finished and gets only its own needs' results;
+    the client sees its own task. With two workers and no wait, the finders would start beside the
+    drawer and miss its file."""
+    drawn = str(tmp_path / "texture")
+    got: dict[str, Any] = {}
+    fns: dict[str, Any] = {}
+
+    def on_result(task: Task, value: Any) -> None:
+        got[task.name], fns[task.name] = value, task.fn
+
+    tasks = [Task("draw", leave_file, (drawn, 0.5), cost=0.1), Task("two", square, 2, cost=0.1),
+             Task("find", find_file, drawn, cost=5.0, after=("draw",)),
+             Task("find-plus", find_file_plus, (drawn, 1), cost=4.0, needs=("two",), after=("draw",))]
+    report = run_tasks(tasks, jobs, on_result=on_result)
+    assert report.failures == []
+    assert got == {"draw": "result nobody takes", "two": 4, "find": True, "find-plus": (True, 5)}
+    assert fns == {"draw": leave_file, "two": square, "find": find_file, "find-plus": find_file_plus}
+    # a failed ``after`` stops its dependants as a failed need does
+    report = run_tasks([Task("broken", always_fail, 1), Task("find", find_file, drawn, after=("broken",))], jobs)
+    assert {f.name: f.attempts for f in report.failures} == {"broken": 2, "find": 0}
 
 
 @pytest.mark.parametrize("jobs", [1, 2])

@@ -270,3 +270,58 @@ def test_trial_diagnostics_from_memory_are_the_files_values(tmp_path: Path) -> N
         assert np.array_equal(np.signbit(a), np.signbit(b)) and np.array_equal(a, b, equal_nan=True), c
     ttf = result.metrics.as_dict().get("time_to_focus_s")
     assert runs.trial_diagnostics(trial, ttf) == runs.read_diagnostics(out)
+
+
+def test_a_participants_jobs_come_after_one_texture_task(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every scan and trial of a participant comes after its participant's texture task, one per participant."""
+    import pcle_cli.studies.runner as runner_mod
+    from pcle_cli.studies.study import cache_task, dispatch, plan_study
+
+    seen: list = []
+
+    class Captured(Exception):
+        pass
+
+    def capture(tasks, *args, **kwargs):  # the tasks dispatch would run
+        seen.extend(tasks)
+        raise Captured
+
+    monkeypatch.setattr(runner_mod, "run_tasks", capture)
+    jobs = plan_study(Profile(), StudyOptions(users=3, out=tmp_path / "s"))
+    with pytest.raises(Captured):
+        dispatch(jobs, 2)
+    textures = [t for t in seen if t.fn is cache_task]
+    assert [t.name for t in textures] == ["u00 texture", "u01 texture", "u02 texture"]
+    others = [t for t in seen if t.fn is not cache_task]
+    assert len(others) == 3 * 6  # four trials and two scans each
+    for t in others:
+        assert t.after == (f"{t.name[:3]} texture",), t.name
+    assert {t.payload.seed for t in textures} == {j.seed for j in jobs}
+
+
+def test_the_texture_task_leaves_what_a_trial_of_its_seed_maps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """After the warm-up, a trial of the same seed finds its texture and field maps on disk and draws
+    nothing (no new or rewritten cache file; a hit touches its file's time for the eviction, so files are
+    compared by inode): fails if the warm-up derives another imager seed."""
+    from pcle_cli.profile import load_profile
+    from pcle_cli.sim.texture import cached_texture
+    from pcle_cli.trial.loop import Trial, TrialOptions
+    from pcle_cli.trial.warmup import warm_disk_caches
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("PCLE_CACHE_DIR", str(cache))
+    prof = load_profile("default", {"imaging.texture_px_um": 2, "imaging.frame_px": 256})
+    cached_texture.cache_clear()  # this process's copies would hide the disk
+    assert warm_disk_caches(prof, 1234)
+    files = {p: p.stat().st_ino for p in cache.rglob("*.npy")}
+    assert {p.parent.name for p in files} == {"textures", "bundle_maps"}
+    cached_texture.cache_clear()
+    trial = Trial(prof, TrialOptions(framework="cooperative", seed=1234, duration_s=0.1, frame_worker=False))
+    try:
+        assert Path(trial.world.imager.texture.levels[0].base.filename) in files  # the warmed file, mapped
+    finally:
+        trial.close()
+    assert {p: p.stat().st_ino for p in cache.rglob("*.npy")} == files
+    monkeypatch.setenv("PCLE_CACHE_DIR", "off")
+    assert warm_disk_caches(prof, 1234) is False
+    cached_texture.cache_clear()

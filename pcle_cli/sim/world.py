@@ -187,9 +187,7 @@ class World:
 
     def rng(self, stream: str) -> np.random.Generator:
         """A fresh generator of the named stream for this world's seed (see :data:`STREAMS`)."""
-        if stream not in STREAMS:
-            raise KeyError(f"unknown random stream {stream!r}; known: {', '.join(STREAMS)}")
-        return np.random.default_rng([self.seed, STREAMS[stream]])
+        return stream_rng(self.seed, stream)
 
     def add_pre_step_hook(self, fn: Callable[[World], None]) -> None:
         """Call ``fn(world)`` at every tick before the physics step (e.g. to apply MTM torques)."""
@@ -450,6 +448,13 @@ class World:
         inputs = self.frame_inputs(lateral_velocity_m_s)
         assert self.imager is not None
         return self.imager.render(*inputs)
+
+
+def stream_rng(world_seed: int, stream: str) -> np.random.Generator:
+    """A fresh generator of the named stream (:data:`STREAMS`) of a world of ``world_seed``."""
+    if stream not in STREAMS:
+        raise KeyError(f"unknown random stream {stream!r}; known: {', '.join(STREAMS)}")
+    return np.random.default_rng([world_seed, STREAMS[stream]])
 
 
 def _disconnect(client: int) -> None:

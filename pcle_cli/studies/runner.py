@@ -4,7 +4,10 @@ A *task* is a plain, picklable description of one unit of work (a trial, a regis
 scan, a stress trial, a calibration sweep) and the module-level function that does it:
 ``fn(payload, *results_of_needs) -> result``. A task may need the results of other tasks
 (a hybrid trial needs the prior from its participant's registration scan); those results
-are passed to it as arguments, so no backend assumes a shared filesystem. The client
+are passed to it as arguments, so no backend assumes a shared filesystem. A task may also
+come ``after`` others without taking their results: their work is left where the task finds it
+when it shares their machine (a participant's texture, drawn once into the disk cache), and is
+only done again where it does not. The client
 receives every result through ``on_result`` and writes it where it belongs.
 
 Three backends sit behind :func:`run_tasks`, chosen by a :class:`RunnerSpec`:
@@ -160,6 +163,10 @@ class Task:
     cost: float = 1.0
     #: Names of the tasks whose results are passed to ``fn`` after the payload, in this order.
     needs: tuple[str, ...] = ()
+    #: Names of tasks that must finish first but whose results are not passed (work they leave
+    #: behind, such as a drawn texture in the disk cache); a failure of one stops this task as a
+    #: failed need does.
+    after: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -223,6 +230,25 @@ class RunReport:
                 "cpu_s": round(self.cpu_s, 3), "tasks": len(self.timings), "retried": self.retried,
                 "failed": len([f for f in self.failures if f.attempts > 0]),
                 "jobs": {k: self.timings[k] for k in sorted(self.timings)}}
+
+
+def _without_after(wrapped: tuple[Callable[..., Any], Any, int], *values: Any) -> Any:
+    """Call a task's own ``fn`` with the results of its ``needs`` only (the ``after`` results dropped)."""
+    fn, payload, n_needs = wrapped
+    return fn(payload, *values[:n_needs])
+
+
+def _as_needs(tasks: Sequence[Task]) -> tuple[list[Task], dict[str, Task]]:
+    """The backends' view of ``tasks``: each ``after`` appended to the needs, its result dropped in the call.
+
+    Returns the tasks to run and, by name, the task each one stands for.
+    """
+    out = []
+    for t in tasks:
+        if t.after:
+            t = Task(t.name, _without_after, (t.fn, t.payload, len(t.needs)), t.seed, t.cost, (*t.needs, *t.after))
+        out.append(t)
+    return out, {t.name: t for t in tasks}
 
 
 def call_task(fn: Callable[..., Any], payload: Any, *needs: Output) -> Output:
@@ -327,17 +353,24 @@ class Runner:
             raise ValueError("task names must be unique")
         known = set(names)
         for t in tasks:
-            for n in t.needs:
+            for n in (*t.needs, *t.after):
                 if n not in known and n not in given:
                     raise ValueError(f"task {t.name!r} needs {n!r}, which is neither in the run nor given")
+        tasks, original = _as_needs(tasks)
+        deliver = on_result
+        if on_result is not None and any(t.after for t in original.values()):
+            client_on_result = on_result
+
+            def deliver(task: Task, result: Any) -> None:  # the client sees its own task
+                client_on_result(original[task.name], result)
         tracker = _Tracker(tasks, on_status)
         if self.spec.engine in ("inline", "processes"):
-            report = _run_local(tasks, self.spec, given, on_result, tracker)
+            report = _run_local(tasks, self.spec, given, deliver, tracker)
         else:
             opened_here = self.client is None
             self.__enter__()
             try:
-                report = _run_dask(tasks, self.spec, self.client, given, on_result, tracker)
+                report = _run_dask(tasks, self.spec, self.client, given, deliver, tracker)
             finally:
                 if opened_here:
                     self.close()

@@ -122,6 +122,26 @@ def expected_sim_s(profile: dict[str, Any]) -> float:
     return max(0.1, min(cap_s, 3.0 * side_mm / max(speed_mm_s, 1e-6)))
 
 
+#: Cost estimate of a participant's cache task (simulated s, ordering only; assumption: about 3 s of
+#: drawing on a cold cache, a lookup on a warm one). Its jobs come after it, so it starts first anyway.
+CACHE_TASK_COST = 1.0
+
+
+def cache_task(job: Job) -> dict[str, Any]:
+    """Worker side: draw (or find) the texture and field maps ``job``'s seed maps from the disk cache.
+
+    The six jobs of a participant share them; run first, the arrays are drawn once instead of by
+    every job that starts before they are on disk. A failure here costs nothing but that: the
+    jobs draw their own, so it is reported in the result instead of raised.
+    """
+    from pcle_cli.trial.warmup import warm_disk_caches
+
+    try:
+        return {"cached": warm_disk_caches(build_profile(job.profile), job.seed), "error": None}
+    except Exception as exc:  # noqa: BLE001 - the jobs will meet (and report) it themselves
+        return {"cached": False, "error": f"{type(exc).__name__}: {exc}"}
+
+
 def scan_task(job: Job) -> dict[str, Any]:
     """Worker side: run ``job``'s registration scan; return the prior's text and the registration record."""
     import tempfile
@@ -281,6 +301,22 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
     scans: dict[str, Task] = {}
     skipped = 0
 
+    caches: dict[str, Task] = {}
+    cache_names: dict[tuple[int, str], str] = {}
+
+    def cache_after(job: Job) -> tuple[str, ...]:
+        """The task that draws ``job``'s texture and field maps into the disk cache, shared by its participant's jobs."""
+        key = (int(job.seed), json.dumps(job.profile.get("imaging", {}), sort_keys=True, default=str))
+        name = cache_names.get(key)
+        if name is None:
+            user = job.info.get("user")
+            name = f"u{int(user):02d} texture" if isinstance(user, int) else f"seed {job.seed} texture"
+            while name in caches:
+                name += "'"
+            cache_names[key] = name
+            caches[name] = Task(name, cache_task, job, seed=job.seed, cost=CACHE_TASK_COST)
+        return (name,)
+
     def scan_need(job: Job) -> str | None:
         """The task (or given result) that feeds ``job``'s prior, made on first use."""
         src = producer.get(job.register_to or job.prior_from) if (job.register_to or job.prior_from) else None
@@ -300,7 +336,8 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
         if on_disk is not None:
             given[name] = on_disk
         else:
-            scans[name] = Task(name, scan_task, src, seed=src.seed, cost=expected_sim_s(src.profile))
+            scans[name] = Task(name, scan_task, src, seed=src.seed, cost=expected_sim_s(src.profile),
+                               after=cache_after(src))
             by_name[name] = src
         return name
 
@@ -314,11 +351,13 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
             continue
         need = scan_need(job)
         tasks.append(Task(job.label, trial_task, job, seed=job.seed, cost=expected_sim_s(job.profile),
-                          needs=(need,) if need is not None else ()))
+                          needs=(need,) if need is not None else (), after=cache_after(job)))
         by_name[job.label] = job
-    tasks = list(scans.values()) + tasks
+    tasks = list(caches.values()) + list(scans.values()) + tasks
 
     def on_result(task: Task, result: dict[str, Any]) -> None:
+        if task.fn is cache_task:  # its work is in the disk cache
+            return
         job = by_name[task.name]
         if task.fn is scan_task:
             commit_scan(job, result)

@@ -136,6 +136,12 @@ class PendingFrame:
     settled: AcquiredFrame | None = None
 
 
+def trial_world_seed(seed: int) -> int:
+    """The world's seed (tissue, texture, noise) of a trial of ``seed``: the first of its seed's three spawns."""
+    world_ss = np.random.SeedSequence(seed).spawn(3)[0]
+    return int(world_ss.generate_state(1)[0])
+
+
 def latency_ticks(latency_s: float, physics_hz: int) -> int:
     """The acquisition latency in whole physics ticks (rounded to the nearest)."""
     return max(0, int(round(float(latency_s) * physics_hz)))
@@ -174,7 +180,7 @@ class Trial:
         self.framework = self.spec.make()
         ss = np.random.SeedSequence(options.seed)
         world_ss, op_ss, dev_ss = ss.spawn(3)
-        world_seed = int(world_ss.generate_state(1)[0]) if options.world_seed is None else int(options.world_seed)
+        world_seed = trial_world_seed(options.seed) if options.world_seed is None else int(options.world_seed)
         self.world = World(profile, seed=world_seed, gui=options.gui,
                            with_mtm=(self.framework.lateral == "teleop"))
         self.world.attach_imager()

@@ -258,3 +258,34 @@ def test_output_grid_noise_is_shot_plus_read() -> None:
 def test_raw_output_uses_the_full_model() -> None:
     assert PcleImager(ImagingConfig(raw_output=True), 0)._grid is None
     assert PcleImager(ImagingConfig(core_removal="none"), 0)._grid is None
+
+
+def test_the_textures_in_place_steps_give_the_expressions_values() -> None:
+    """The texture's floc field, stain knee and grain are computed in the layers' buffers (issue 15,
+    fourteenth round: fresh arrays cost more in page faults than in arithmetic); each step gives
+    the values of the out-of-place expression it replaced, bit for bit."""
+    import cv2
+
+    from pcle_cli.sim.texture import TextureSpec, _floc_field
+
+    rng = np.random.default_rng(3)
+    x = (rng.gamma(0.5, 2.0, (257, 263)) * 1.2).astype(np.float32)  # blurred felt: >= 0, a long tail
+    ref = x / (1.0 + x)
+    knee = np.add(x, 1.0, out=np.empty_like(x))
+    assert np.array_equal(np.divide(x, knee, out=x), ref)
+    a, b = np.random.default_rng(9), np.random.default_rng(9)
+    buf = np.full((64, 80), 7.0, np.float32)
+    assert np.array_equal(b.standard_normal((64, 80), dtype=np.float32, out=buf), a.standard_normal((64, 80), dtype=np.float32))
+    for contrast in (0.5, 0.0, 3.0):  # 3: clipped at 0.05 in places
+        spec = TextureSpec(floc_contrast=contrast)
+        size_px = 700
+        r = np.random.default_rng(11)
+        coarse = max(8, int(size_px * spec.px_m / (spec.floc_scale_m / 4)))
+        noise = cv2.GaussianBlur(r.standard_normal((coarse, coarse)).astype(np.float32), (0, 0), 2.0,
+                                 borderType=cv2.BORDER_REFLECT)
+        noise /= max(float(noise.std()), 1e-6)
+        field = cv2.resize(noise, (size_px, size_px), interpolation=cv2.INTER_CUBIC)
+        expected = np.clip(1.0 + spec.floc_contrast * field, 0.05, None)
+        got = _floc_field(np.random.default_rng(11), spec, size_px)
+        assert got.dtype == expected.dtype == np.float32 and np.array_equal(got, expected), contrast
+    assert (expected == np.float32(0.05)).any()  # the clip was exercised

@@ -145,17 +145,22 @@ def _draw_felt(seed: int, spec: TextureSpec, size_px: int) -> np.ndarray:
             pts = np.round(np.stack([x, y], axis=1) * scale).astype(np.int32)
             cv2.polylines(layers[layer_of[i]], [pts], False, float(bright[i]),
                           thickness=max(1, int(round(width_px[i]))), lineType=cv2.LINE_AA, shift=shift)
+    del floc
+    # From here on every step writes into the layers' buffers: a fresh array of this size costs
+    # more in page faults than its arithmetic (on this project's machine about 1.5 s of system
+    # time per GB; the same values as the out-of-place expressions, tests/test_texture.py).
     felt = layers[0]
     for lay in layers[1:]:
         felt += lay
     # Round the fibre cross-sections (cylinders) and soften to the staining's diffusion.
     cv2.GaussianBlur(felt, (0, 0), 1.2 / px_um, dst=felt)
-    # Stacked fibres add up but the stain saturates: a soft knee.
+    # Stacked fibres add up but the stain saturates: a soft knee, felt / (1 + felt).
     np.multiply(felt, 1.2, out=felt)
-    felt = felt / (1.0 + felt)
+    knee = np.add(felt, 1.0, out=layers[1])
+    np.divide(felt, knee, out=felt)
     # Granular stain uptake along the cellulose micro-fibrils: fine, tissue-fixed grain.
     if spec.grain_contrast > 0:
-        grain = rng.standard_normal((size_px, size_px), dtype=np.float32)
+        grain = rng.standard_normal((size_px, size_px), dtype=np.float32, out=layers[2])
         cv2.GaussianBlur(grain, (0, 0), spec.grain_um / px_um, dst=grain)
         grain *= np.float32(spec.grain_contrast / max(float(grain[:512, :512].std()), 1e-6))
         grain += 1.0
@@ -174,7 +179,10 @@ def _floc_field(rng: np.random.Generator, spec: TextureSpec, size_px: int) -> np
     noise = cv2.GaussianBlur(noise, (0, 0), 2.0, borderType=cv2.BORDER_REFLECT)
     noise /= max(float(noise.std()), 1e-6)
     field = cv2.resize(noise, (size_px, size_px), interpolation=cv2.INTER_CUBIC)
-    return np.clip(1.0 + spec.floc_contrast * field, 0.05, None)
+    # clip(1 + c field, 0.05) in place (float32 throughout, as the expression)
+    np.multiply(field, np.float32(spec.floc_contrast), out=field)
+    np.add(field, np.float32(1.0), out=field)
+    return np.maximum(field, np.float32(0.05), out=field)
 
 
 def level_shapes(size_px: int) -> list[tuple[int, int]]:

@@ -309,10 +309,14 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
         key = (int(job.seed), json.dumps(job.profile.get("imaging", {}), sort_keys=True, default=str))
         name = cache_names.get(key)
         if name is None:
-            user = job.info.get("user")
-            name = f"u{int(user):02d} texture" if isinstance(user, int) else f"seed {job.seed} texture"
+            # named as the job without its framework ("u03 hybrid-teleop" -> "u03 texture"; a
+            # sensitivity point's "p02 u03 ..." -> "p02 u03 texture")
+            prefix = job.label[:-len(job.framework)].strip() if job.label.endswith(job.framework) else ""
+            name = base = f"{prefix or f'seed {job.seed}'} texture"
+            i = 1
             while name in caches:
-                name += "'"
+                i += 1
+                name = f"{base} #{i}"
             cache_names[key] = name
             caches[name] = Task(name, cache_task, job, seed=job.seed, cost=CACHE_TASK_COST)
         return (name,)

@@ -122,7 +122,7 @@ def expected_sim_s(profile: dict[str, Any]) -> float:
     return max(0.1, min(cap_s, 3.0 * side_mm / max(speed_mm_s, 1e-6)))
 
 
-#: Cost estimate of a participant's cache task (simulated s, ordering only; assumption: about 3 s of
+#: Cost estimate of a participant's cache task (simulated s, ordering only; assumption: about 1.5 s of
 #: drawing on a cold cache, a lookup on a warm one). Its jobs come after it, so it starts first anyway.
 CACHE_TASK_COST = 1.0
 

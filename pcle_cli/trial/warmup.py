@@ -9,7 +9,7 @@ kernels of the loop's usual paths are compiled (or loaded from the cache: about 
 real-time work begins. Nothing is written; the trial's PyBullet client is closed.
 
 A trial's imager maps its tissue texture and the output-grid model's field maps from the disk
-cache (:mod:`pcle_cli.sim.disk_cache`), drawing them on a miss (about 3 s for the default
+cache (:mod:`pcle_cli.sim.disk_cache`), drawing them on a miss (about 1.5 s for the default
 profile). :func:`warm_disk_caches` does that for a seed without a trial, so that a study can draw
 each participant's arrays once, before the six jobs that share them (two jobs that miss at the
 same time both draw).

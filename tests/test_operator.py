@@ -131,9 +131,17 @@ def test_looks_at_one_frame_are_the_looks_one_by_one() -> None:
     and leave the draws where n looks leave them (fails if a look's draws or their order change)."""
     cfg = OperatorConfig(weber_fraction=0.1, brightness_noise=0.02)
     a, b = Perception(cfg, np.random.default_rng(4)), Perception(cfg, np.random.default_rng(4))
+
+    def one_look(p: Perception, frame: np.ndarray) -> tuple[float, float]:  # a look, as the model defines it
+        sharp = p.vision.log_percept(frame) + cfg.weber_fraction * p._normal.next()
+        bright = p._brightness(frame) + cfg.brightness_noise * p._normal.next()
+        p._normal._ensure(2)
+        return float(sharp), float(min(max(bright, 0.0), 1.0))
+
     for frame, n in ((textured_frame(690.0), 5), (textured_frame(1200.0), 700), (textured_frame(0.0), 3)):
-        one_by_one = [a.look(frame) for _ in range(n)]
+        one_by_one = [one_look(a, frame) for _ in range(n)]
         assert b.looks(frame, n) == one_by_one
+        assert a.look(frame) == b.look(frame)
     assert a._normal.next() == b._normal.next()
     assert b.looks(textured_frame(690.0), 0) == []
 

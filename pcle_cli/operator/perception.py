@@ -238,19 +238,13 @@ class Perception:
 
     def look(self, frame: np.ndarray) -> tuple[float, float]:
         """One look at ``frame``: (perceived sharpness, perceived brightness), both with noise."""
-        normal = self._normal.next
-        sharp = self.vision.log_percept(frame) + self.cfg.weber_fraction * normal()
-        bright = self._brightness(frame) + self.cfg.brightness_noise * normal()
-        # The microscope kernel takes its next two draws from the array without refilling it:
-        # keep them there (a look between two ticks could otherwise leave fewer than two).
-        self._normal._ensure(2)
-        return float(sharp), float(min(max(bright, 0.0), 1.0))
+        return self.looks(frame, 1)[0]
 
     def looks(self, frame: np.ndarray, n: int) -> list[tuple[float, float]]:
         """``n`` looks at the same ``frame``: the values of ``[look(frame) for _ in range(n)]``.
 
         The impression before noise is a function of the frame alone, so it is made once and
-        each look adds its own two draws, in :meth:`look`'s order (familiarisation looks at each
+        each look adds its own two draws, sharpness first (familiarisation looks at each
         practice frame several times: the spectrum was the cost of every look).
         """
         sharp0 = self.vision.log_percept(frame)
@@ -261,7 +255,9 @@ class Perception:
         for _ in range(int(n)):
             sharp = sharp0 + w * draws.next()
             bright = bright0 + noise * draws.next()
-            draws._ensure(2)  # as look() leaves the array
+            # The microscope kernel takes its next two draws from the array without refilling it:
+            # keep them there (a look between two ticks could otherwise leave fewer than two).
+            draws._ensure(2)
             out.append((float(sharp), float(min(max(bright, 0.0), 1.0))))
         return out
 

@@ -148,7 +148,7 @@ def _draw_felt(seed: int, spec: TextureSpec, size_px: int) -> np.ndarray:
     del floc
     # From here on every step writes into the layers' buffers: a fresh array of this size costs
     # more in page faults than its arithmetic (on this project's machine about 1.5 s of system
-    # time per GB; the same values as the out-of-place expressions, tests/test_texture.py).
+    # time per GB; the same values as the out-of-place expressions, tests/test_imaging.py).
     felt = layers[0]
     for lay in layers[1:]:
         felt += lay

@@ -136,10 +136,19 @@ class PendingFrame:
     settled: AcquiredFrame | None = None
 
 
-def trial_world_seed(seed: int) -> int:
-    """The world's seed (tissue, texture, noise) of a trial of ``seed``: the first of its seed's three spawns."""
-    world_ss = np.random.SeedSequence(seed).spawn(3)[0]
+def trial_seed_sequences(seed: int) -> tuple[np.random.SeedSequence, ...]:
+    """The seed sequences of a trial of ``seed``: its world's, its operator's and its device's."""
+    return tuple(np.random.SeedSequence(seed).spawn(3))
+
+
+def world_seed_of(world_ss: np.random.SeedSequence) -> int:
+    """The world's seed (tissue, texture, noise) drawn from its seed sequence."""
     return int(world_ss.generate_state(1)[0])
+
+
+def trial_world_seed(seed: int) -> int:
+    """The world's seed of a trial of ``seed`` (as :class:`Trial` derives it, without a trial)."""
+    return world_seed_of(trial_seed_sequences(seed)[0])
 
 
 def latency_ticks(latency_s: float, physics_hz: int) -> int:
@@ -178,9 +187,8 @@ class Trial:
         self.latency_ticks = latency_ticks(profile.imaging.latency_s, self.rates.physics_hz)
         self.spec = get_spec(options.framework)
         self.framework = self.spec.make()
-        ss = np.random.SeedSequence(options.seed)
-        world_ss, op_ss, dev_ss = ss.spawn(3)
-        world_seed = trial_world_seed(options.seed) if options.world_seed is None else int(options.world_seed)
+        world_ss, op_ss, dev_ss = trial_seed_sequences(options.seed)
+        world_seed = world_seed_of(world_ss) if options.world_seed is None else int(options.world_seed)
         self.world = World(profile, seed=world_seed, gui=options.gui,
                            with_mtm=(self.framework.lateral == "teleop"))
         self.world.attach_imager()

@@ -196,7 +196,7 @@ def test_fused_device_tick_matches_the_python_objects(client: int) -> None:
         for a, b in zip(fused.mapping.anchors, ref.mapping.anchors):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
         for _ in range(3):
-            ref.apply_physics(world)  # type: ignore[arg-type]
+            mtm.pre_step()  # as World.step does before each step of the arm's client
             p.stepSimulation(physicsClientId=client)
             mtm.mark_stepped()
     assert clutches >= 2 and anchors >= 2, (clutches, anchors)  # the clutch paths were exercised

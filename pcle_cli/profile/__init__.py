@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import yaml
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from pcle_cli.errors import ConfigError
 from pcle_cli.profile.base import NonNegFloat, PosFloat, PosInt, Section, UnitFloat
@@ -99,6 +99,14 @@ class Profile(Section):
     interactive: InteractiveConfig = InteractiveConfig()
     record: RecordConfig = RecordConfig()
     ros: RosConfig = RosConfig()
+
+    @model_validator(mode="after")
+    def _mtm_step_fits_the_loop(self) -> Profile:
+        mtm_hz, control_hz, physics_hz = self.teleop.mtm_step_hz, self.loop.control_hz, self.loop.physics_hz
+        if physics_hz % mtm_hz != 0 or mtm_hz % control_hz != 0:
+            raise ValueError(f"teleop.mtm_step_hz ({mtm_hz}) must divide loop.physics_hz ({physics_hz}) and be a "
+                             f"multiple of loop.control_hz ({control_hz}); for example {control_hz} or {physics_hz}")
+        return self
 
 
 # --------------------------------------------------------------------------- loading
@@ -204,6 +212,8 @@ def _format_error(err: Any) -> str:
         if msg.startswith(prefix):
             msg = msg[len(prefix):]
     msg = msg.replace("Input should be", "must be")
+    if not loc:  # a check across sections (the profile's own validator) names its fields itself
+        return msg
     if "got" not in msg and kind != "missing":
         msg = f"{msg}, got {value!r}"
     return f"{path}: {msg}"

@@ -8,7 +8,7 @@ from typing import Annotated
 from pydantic import Field, field_validator
 
 from pcle_cli.errors import ConfigError
-from pcle_cli.profile.base import NonNegFloat, PosFloat, Section
+from pcle_cli.profile.base import NonNegFloat, PosFloat, PosInt, Section
 from pcle_cli.profile.faults import parse_fault
 
 
@@ -43,6 +43,13 @@ class TeleopConfig(Section):
     mtm_base_xyz_m: tuple[float, float, float] = (1.5, 0.0, 0.5)
     #: Joint damping of the virtual MTM, N m s/rad (low-friction arm).
     mtm_joint_damping_nms_per_rad: Annotated[float, Field(ge=0, le=0.05)] = 0.002
+    #: Rate at which the virtual MTM's PyBullet client is stepped, Hz: a multiple of
+    #: ``loop.control_hz`` that divides ``loop.physics_hz``. Assumption (issue #15, fifteenth
+    #: round): the arm's torques and the hand's force are set once per control period and held,
+    #: and nothing reads the arm between control ticks, so its own client integrates the period
+    #: in one step (the default, 200 Hz) instead of three; ``loop.physics_hz`` gives the model
+    #: before that round (docs/decisions.md, "The MTM's client steps once per control period").
+    mtm_step_hz: PosInt = 200
 
 
 class ControlConfig(Section):

@@ -430,8 +430,7 @@ class SimNode:
             with self.lock:
                 self._count_at_publish = self.cmd_count
             self._publish_measurements(t_s)
-        self.mtm.pre_step()
-        self.world.step()
+        self.world.step()  # (it re-sends the MTM's held torques before each step of the arm's client)
         self.tick += 1
 
     def _await_command(self) -> float:

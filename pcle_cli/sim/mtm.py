@@ -9,8 +9,10 @@ Driving it: the default velocity motors are disabled, so the arm moves only unde
 :meth:`apply_torque` (for example ``J^T W + gravity_torque()``) and, for the simulated hand,
 :meth:`apply_hand_force` send their command at once and hold it. PyBullet clears joint
 torques after every ``stepSimulation``, so the world calls :meth:`pre_step` right before
-each physics step: it re-sends the held commands unless they were already sent since the
-previous step (a zero-order hold between control ticks, never a doubled force).
+each step of this arm's client: it re-sends the held commands unless they were already sent
+since the previous step (a zero-order hold between control ticks, never a doubled force). The
+client steps at ``teleop.mtm_step_hz``, by default once per control period (one step of the
+period's length), so the commands are held over the period either way.
 
 The hand's push on the handle enters as the joint torques it exerts, ``J_v(q)^T f`` (the
 handle's linear Jacobian at the joint state when the force is given), added to the motor

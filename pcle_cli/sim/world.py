@@ -156,6 +156,9 @@ class World:
         # Tissue contact, sampled once per control period (at the ticks the loop controls on).
         self.contact = TissueContact(profile.tissue, profile.robot.probe_diameter_m)
         self._contact_every = max(1, self.physics_hz // profile.loop.control_hz)
+        #: Physics ticks per step of the MTM's client (teleop.mtm_step_hz; the profile checks that it
+        #: is a whole number of ticks and divides the control period).
+        self._mtm_every = max(1, self.physics_hz // profile.teleop.mtm_step_hz)
         self._contact_tick = -1
         self.tip_force_sensor: Any = None
         if profile.tip_force.fitted:
@@ -171,6 +174,8 @@ class World:
                     raise PcleError("PyBullet could not open a physics client for the MTM")
                 self._mtm_finalizer = weakref.finalize(self, _disconnect, self.mtm_client)
                 self._configure(self.mtm_client)
+                # the arm's client advances once every _mtm_every ticks (profile teleop.mtm_step_hz)
+                pb.setTimeStep(self._mtm_every / self.physics_hz, physicsClientId=self.mtm_client)
                 self.mtm = VirtualMTM(self.mtm_client, profile.teleop)
                 self.mtm.cache_reads = True  # step() marks every step of its client
             except BaseException:
@@ -230,7 +235,9 @@ class World:
         pre-step hooks (:meth:`add_pre_step_hook`, when there are any), the SHER's command path,
         the patient motion for the new tick, then the stepping: with ``exact`` stepping the
         command path and the motor recurrence are one kernel call (:meth:`SherRobot.advance_exact`),
-        and only the MTM's client is stepped in PyBullet.
+        and only the MTM's client is stepped in PyBullet. The MTM's client steps on the first tick of
+        each of its periods (``teleop.mtm_step_hz``; by default once per control period, right after
+        the control tick that set its torques), its held commands re-sent first (:meth:`VirtualMTM.pre_step`).
         """
         for _ in range(n):
             tick = self.tick
@@ -250,7 +257,8 @@ class World:
             if not self._exact:
                 pb.stepSimulation(physicsClientId=self.client)
                 self.robot.mark_stepped()
-            if self.mtm_client is not None:
+            if self.mtm_client is not None and tick % self._mtm_every == 0:
+                self.mtm.pre_step()  # re-send the held torques (PyBullet clears them at each step)
                 pb.stepSimulation(physicsClientId=self.mtm_client)
                 self.mtm.mark_stepped()
             self.tick = tick + 1

@@ -295,8 +295,7 @@ class MTMDevice:
         return ZERO6
 
     def apply_physics(self, world: World) -> None:
-        """Re-send the held MTM torque and hand force before each physics step."""
-        self.mtm.pre_step()
+        """Nothing to apply between control ticks: the world re-sends the MTM's held torques before each of its steps."""
 
 
 def make_device(lateral: str, profile: Profile, world: World, rng: np.random.Generator) -> ManualDevice | HandleDevice | MTMDevice:

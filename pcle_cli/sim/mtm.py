@@ -280,7 +280,7 @@ class VirtualMTM:
                 tv = np.zeros(self.n)
             self._tau_list = np.clip(tv, -self._effort, self._effort).tolist()
         self._sum_list = [a + b for a, b in zip(self._tau_list, self._hand_tau)]
-        self._send(self._tau_list)  # and re-sent before every physics step until the next command
+        self._send(self._tau_list)  # and re-sent before every step of this client until the next command
         self._tau_sent = True
 
     def apply_hand_force(self, f_base: ArrayLike) -> None:

@@ -10,8 +10,10 @@
   (:mod:`pcle_cli.trial.frame_pipeline`); ``trial_second_inline`` is the same second on one
   CPU, without the worker (about what each trial of a study costs, whose processes keep every
   CPU busy).
-- ``physics_step``: one :meth:`World.step` (SHER command path, PyBullet tick, the MTM's client)
-  at the joint targets a hybrid-teleop trial commanded, in their order.
+- ``physics_step``: one control period of :meth:`World.step` (its physics ticks: the SHER's command
+  path at each, the MTM's client at ``teleop.mtm_step_hz``) at the joint targets a hybrid-teleop
+  trial commanded, in their order (one tick each until issue 15's fifteenth round, when the MTM
+  began to step once a period and a single tick's median would leave it out).
 - ``clearance``: one clearance ray query (the cache miss, what a new joint state costs) at the
   lens poses of that trial.
 - ``startup``: a whole ``pcle run`` process of 0.01 s (the shortest it takes, 6 physics ticks): interpreter and imports,
@@ -114,10 +116,12 @@ def _setup_physics_step() -> Callable[[], object]:
     state = {"i": 0}
 
     def step() -> object:
-        if state["i"] % every == 0:
-            robot.set_joint_targets(next(seq))
+        # One control period: its new joint target, then its physics ticks as the loop runs them
+        # (the SHER's command path at each, the MTM's client once at its default rate), so that the
+        # median is not the cheap ticks alone.
+        robot.set_joint_targets(next(seq))
         state["i"] += 1
-        world.step()
+        world.step(every)
         return world.tick
 
     return step
@@ -185,7 +189,7 @@ BENCH_STAGES = {
     "control_tick": (_setup_control_tick, "the whole control tick as the loop runs it (hybrid-teleop): operator, devices, observation, safety, framework, QP, truth"),
     "trial_second": (_setup_trial_second, "one simulated second of the whole loop (hybrid-teleop) as `pcle run` runs it (frame worker when 2 CPUs): 1000 ms / this = real-time factor"),
     "trial_second_inline": (_setup_trial_second_inline, "the same second on one CPU, frames made in the loop's process (as in a study's worker)"),
-    "physics_step": (_setup_physics_step, "one World.step (SHER command path, PyBullet, MTM) at a hybrid-teleop trial's joint targets"),
+    "physics_step": (_setup_physics_step, "one control period of World.step (3 physics ticks: SHER command path, PyBullet, the MTM's client) at a hybrid-teleop trial's joint targets"),
     "clearance": (_setup_clearance, "one clearance ray query (cache miss) at a hybrid-teleop trial's lens poses"),
     "startup": (_setup_startup, "a whole `pcle run` process of 0.01 s (6 ticks): start, imports, world, first tick, run directory written"),
     "study_job": (_setup_study_job, f"one {STUDY_JOB_S:g} s trial as a study's worker runs it: built, run, run directory written, diagnostics taken (divide by {STUDY_JOB_S:g} for a simulated second)"),

@@ -15,4 +15,4 @@ teleop:
   beta: 0.015          # 15 um/s per 1 mm/s (paper §IV)
   k_p_n_per_m: 50.0    # haptic elasticity (paper §IV)
   b_n_s_per_m: 5.0     # haptic damping (paper §IV)
-  mtm_step_hz: 200     # the virtual MTM's own PyBullet client steps once per control period (assumption; docs/decisions.md)
+  mtm_step_hz: null    # the virtual MTM's own PyBullet client: null steps it once per control period (assumption; docs/decisions.md)

@@ -58,9 +58,15 @@ def test_one_step_of_the_arm_per_control_period_integrates_the_held_commands() -
     assert gap.max() < 0.03 * travel.max(), (gap.max(), travel.max())
 
 
-def test_the_default_steps_the_arm_at_the_control_rate() -> None:
-    prof = load_profile()
-    assert prof.teleop.mtm_step_hz == prof.loop.control_hz
+@pytest.mark.parametrize("control_hz", [200, 100, 300])
+def test_the_default_steps_the_arm_once_per_control_period(control_hz: int) -> None:
+    prof = load_profile(overrides={"loop.control_hz": control_hz})
+    assert prof.teleop.mtm_step_hz is None  # the control rate, whichever it is
+    world = World(prof, seed=0, with_mtm=True)
+    try:
+        assert world._mtm_every == prof.loop.physics_hz // control_hz
+    finally:
+        world.close()
 
 
 @pytest.mark.parametrize("hz", [150, 100, 1200])

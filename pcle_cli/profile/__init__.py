@@ -102,8 +102,9 @@ class Profile(Section):
 
     @model_validator(mode="after")
     def _mtm_step_fits_the_loop(self) -> Profile:
-        mtm_hz, control_hz, physics_hz = self.teleop.mtm_step_hz, self.loop.control_hz, self.loop.physics_hz
-        if physics_hz % mtm_hz != 0 or mtm_hz % control_hz != 0:
+        control_hz, physics_hz = self.loop.control_hz, self.loop.physics_hz
+        mtm_hz = self.teleop.mtm_step_hz
+        if mtm_hz is not None and (physics_hz % mtm_hz != 0 or mtm_hz % control_hz != 0):
             raise ValueError(f"teleop.mtm_step_hz ({mtm_hz}) must divide loop.physics_hz ({physics_hz}) and be a "
                              f"multiple of loop.control_hz ({control_hz}); for example {control_hz} or {physics_hz}")
         return self

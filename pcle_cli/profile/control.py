@@ -44,12 +44,13 @@ class TeleopConfig(Section):
     #: Joint damping of the virtual MTM, N m s/rad (low-friction arm).
     mtm_joint_damping_nms_per_rad: Annotated[float, Field(ge=0, le=0.05)] = 0.002
     #: Rate at which the virtual MTM's PyBullet client is stepped, Hz: a multiple of
-    #: ``loop.control_hz`` that divides ``loop.physics_hz``. Assumption (issue #15, fifteenth
-    #: round): the arm's torques and the hand's force are set once per control period and held,
-    #: and nothing reads the arm between control ticks, so its own client integrates the period
-    #: in one step (the default, 200 Hz) instead of three; ``loop.physics_hz`` gives the model
-    #: before that round (docs/decisions.md, "The MTM's client steps once per control period").
-    mtm_step_hz: PosInt = 200
+    #: ``loop.control_hz`` that divides ``loop.physics_hz``; ``None`` (the default) is the control
+    #: rate itself. Assumption (issue #15, fifteenth round): the arm's torques and the hand's force
+    #: are set once per control period and held, and nothing reads the arm between control ticks,
+    #: so its own client integrates the period in one step instead of three; ``loop.physics_hz``
+    #: gives the model before that round (docs/decisions.md, "The MTM's client steps once per
+    #: control period").
+    mtm_step_hz: PosInt | None = None
 
 
 class ControlConfig(Section):

@@ -156,9 +156,9 @@ class World:
         # Tissue contact, sampled once per control period (at the ticks the loop controls on).
         self.contact = TissueContact(profile.tissue, profile.robot.probe_diameter_m)
         self._contact_every = max(1, self.physics_hz // profile.loop.control_hz)
-        #: Physics ticks per step of the MTM's client (teleop.mtm_step_hz; the profile checks that it
-        #: is a whole number of ticks and divides the control period).
-        self._mtm_every = max(1, self.physics_hz // profile.teleop.mtm_step_hz)
+        #: Physics ticks per step of the MTM's client (teleop.mtm_step_hz, by default the control
+        #: rate; the profile checks that it is a whole number of ticks and divides the control period).
+        self._mtm_every = max(1, self.physics_hz // (profile.teleop.mtm_step_hz or profile.loop.control_hz))
         self._contact_tick = -1
         self.tip_force_sensor: Any = None
         if profile.tip_force.fitted:

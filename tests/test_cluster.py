@@ -111,6 +111,12 @@ def test_local_cluster_is_byte_identical_to_jobs_1(reference: tuple[Path, dict[s
     assert t["engine"] == "dask-local" and t["workers"] == 2 and t["failed"] == 0
     assert t["wall_s"] > 0 and t["cpu_s"] > 0 and len(t["jobs"]) == 14  # 8 trials + 4 registration scans + 2 textures
     assert all(j["wall_s"] >= 0 and j["worker"] for j in t["jobs"].values())
+    # each framework's trials and each hybrid's scans, their CPU over their simulated seconds
+    kinds = t["by_kind"]
+    assert set(kinds) == {"cooperative", "teleop", "hybrid-cooperative", "hybrid-teleop",
+                          "hybrid-cooperative scan", "hybrid-teleop scan"}
+    assert abs(sum(k["simulated_s"] for k in kinds.values()) - t["simulated_s"]) < 0.1
+    assert all(k["cpu_ms_per_simulated_s"] > 0 for k in kinds.values())
     assert json.loads((tmp_path / "s" / "timing.json").read_text())["jobs"] == t["jobs"]
     assert "timing" not in json.loads((tmp_path / "s" / "study.json").read_text())
 

@@ -325,3 +325,23 @@ def test_the_texture_task_leaves_what_a_trial_of_its_seed_maps(tmp_path: Path, m
     monkeypatch.setenv("PCLE_CACHE_DIR", "off")
     assert warm_disk_caches(prof, 1234) is False
     cached_texture.cache_clear()
+
+
+def test_cost_by_kind_divides_each_kinds_cpu_by_its_simulated_seconds() -> None:
+    from pcle_cli.studies.study import cost_by_kind
+
+    records = [
+        {"framework": "teleop", "label": "u00 teleop", "summary": {"sim_time_s": 10.0}, "registration": None},
+        {"framework": "teleop", "label": "u01 teleop", "summary": {"sim_time_s": 30.0}, "registration": None},
+        {"framework": "hybrid-teleop", "label": "u00 hybrid-teleop", "summary": {"sim_time_s": 20.0},
+         "registration": {"time_s": 5.0}},
+        # resumed: no timing of its own, so neither its CPU nor its seconds count
+        {"framework": "hybrid-teleop", "label": "u01 hybrid-teleop", "summary": {"sim_time_s": 99.0},
+         "registration": {"time_s": 7.0}},
+    ]
+    jobs = {"u00 teleop": {"cpu_s": 1.0}, "u01 teleop": {"cpu_s": 1.0}, "u00 hybrid-teleop": {"cpu_s": 2.0},
+            "u00 hybrid-teleop scan": {"cpu_s": 0.25}, "u01 hybrid-teleop scan": {"cpu_s": 0.35}}
+    got = cost_by_kind(records, jobs)
+    assert got["teleop"] == {"simulated_s": 40.0, "cpu_s": 2.0, "cpu_ms_per_simulated_s": 50.0}
+    assert got["hybrid-teleop"] == {"simulated_s": 20.0, "cpu_s": 2.0, "cpu_ms_per_simulated_s": 100.0}
+    assert got["hybrid-teleop scan"] == {"simulated_s": 12.0, "cpu_s": 0.6, "cpu_ms_per_simulated_s": 50.0}

@@ -731,11 +731,41 @@ def run_study(profile: Profile, opts: StudyOptions,
     result["missing"] = run.missing()
     sim_s = sum(float(r["summary"]["sim_time_s"]) + float((r["registration"] or {}).get("time_s") or 0.0)
                 for r in run.records)
-    timing = {**run.report.timing(), "simulated_s": round(sim_s, 2), "resumed_trials": run.skipped,
+    report_timing = run.report.timing()
+    timing = {**report_timing, "simulated_s": round(sim_s, 2), "resumed_trials": run.skipped,
+              "by_kind": cost_by_kind(run.records, report_timing["jobs"]),
               "environment": environment()}  # the client's; each run directory has its worker's
     write_text_atomic(out / TIMING, json.dumps(timing, indent=2) + "\n")
     result["timing"] = timing
     return result
+
+
+def cost_by_kind(records: Sequence[dict[str, Any]], jobs: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """CPU seconds per simulated second of each kind of job: each framework's trials and each hybrid's scans.
+
+    ``records`` are the trial records, ``jobs`` the runner's per-task timings (``cpu_s`` by task
+    name). A kind's figure is its jobs' CPU over their simulated seconds; jobs without a timing
+    (resumed from an earlier run) are left out of both. Comparing kinds between two studies shows
+    how much of a difference is the host's: a kind whose code did not change measures the host's
+    drift (docs/performance.md, fifteenth round).
+    """
+    sim: dict[str, float] = {}
+    cpu: dict[str, float] = {}
+
+    def add(kind: str, name: str, sim_s: float) -> None:
+        job = jobs.get(name)
+        if job is None or "cpu_s" not in job or not sim_s > 0:
+            return
+        sim[kind] = sim.get(kind, 0.0) + sim_s
+        cpu[kind] = cpu.get(kind, 0.0) + float(job["cpu_s"])
+
+    for r in records:
+        add(r["framework"], r["label"], float(r["summary"]["sim_time_s"]))
+        reg = r.get("registration") or {}
+        if reg.get("time_s"):
+            add(f"{r['framework']} scan", f"{r['label']} scan", float(reg["time_s"]))
+    return {k: {"simulated_s": round(sim[k], 2), "cpu_s": round(cpu[k], 3),
+                "cpu_ms_per_simulated_s": round(1000.0 * cpu[k] / sim[k], 2)} for k in sorted(sim)}
 
 
 def resume_study(out: Path, runner: Any = None, on_done: Callable[[dict[str, Any]], None] | None = None, *,

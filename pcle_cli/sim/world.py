@@ -173,19 +173,18 @@ class World:
                 if self.mtm_client < 0:
                     raise PcleError("PyBullet could not open a physics client for the MTM")
                 self._mtm_finalizer = weakref.finalize(self, _disconnect, self.mtm_client)
-                self._configure(self.mtm_client)
                 # the arm's client advances once every _mtm_every ticks (profile teleop.mtm_step_hz)
-                pb.setTimeStep(self._mtm_every / self.physics_hz, physicsClientId=self.mtm_client)
+                self._configure(self.mtm_client, self._mtm_every / self.physics_hz)
                 self.mtm = VirtualMTM(self.mtm_client, profile.teleop)
                 self.mtm.cache_reads = True  # step() marks every step of its client
             except BaseException:
                 self.close()
                 raise
 
-    def _configure(self, client: int) -> None:
-        """Gravity, time step and solver iterations of one PyBullet client."""
+    def _configure(self, client: int, dt_s: float | None = None) -> None:
+        """Gravity, time step (``dt_s``, by default one physics tick) and solver iterations of one PyBullet client."""
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=client)
-        pb.setTimeStep(1.0 / self.physics_hz, physicsClientId=client)
+        pb.setTimeStep(1.0 / self.physics_hz if dt_s is None else dt_s, physicsClientId=client)
         pb.setPhysicsEngineParameter(numSolverIterations=self.profile.robot.solver_iterations, physicsClientId=client)
 
     # ------------------------------------------------------------------ plumbing

@@ -70,9 +70,6 @@ class ManualDevice:
         """No force sensor in the loop when freehand."""
         return ZERO6
 
-    def apply_physics(self, world: World) -> None:
-        """Nothing to apply between control ticks."""
-
 
 class HandleDevice:
     """The hand on the SHER's handle, measured by the 6-DOF force/torque sensor.
@@ -150,9 +147,6 @@ class HandleDevice:
     def sensor_wrench(self) -> np.ndarray:
         """Latest sensor reading [N, N m], end-effector frame."""
         return self.reading
-
-    def apply_physics(self, world: World) -> None:
-        """The SHER is admittance-controlled and stiff: the hand force does not move it directly."""
 
 
 class MTMDevice:
@@ -293,9 +287,6 @@ class MTMDevice:
     def sensor_wrench(self) -> np.ndarray:
         """The SHER's handle is not touched in teleoperation."""
         return ZERO6
-
-    def apply_physics(self, world: World) -> None:
-        """Nothing to apply between control ticks: the world re-sends the MTM's held torques before each of its steps."""
 
 
 def make_device(lateral: str, profile: Profile, world: World, rng: np.random.Generator) -> ManualDevice | HandleDevice | MTMDevice:

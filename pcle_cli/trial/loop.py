@@ -277,7 +277,6 @@ class Trial:
             self._deliver_frames()
         if self.tick % self.rates.control_every == 0:
             self._control_tick()
-        self.device.apply_physics(self.world)
         self.world.step()
         self.tick += 1
 

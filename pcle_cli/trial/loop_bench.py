@@ -60,7 +60,6 @@ def _setup_control_tick() -> Callable[[], object]:
 
     def between() -> float:
         # the rest of this physics tick and the ticks up to the next control tick, as Trial.step runs them
-        trial.device.apply_physics(trial.world)
         trial.world.step()
         trial.tick += 1
         while trial.tick % every:
@@ -113,14 +112,12 @@ def _setup_physics_step() -> Callable[[], object]:
     world, robot = trial.world, trial.world.robot
     every = trial.rates.control_every
     seq = cycle(targets)
-    state = {"i": 0}
 
     def step() -> object:
         # One control period: its new joint target, then its physics ticks as the loop runs them
         # (the SHER's command path at each, the MTM's client once at its default rate), so that the
         # median is not the cheap ticks alone.
         robot.set_joint_targets(next(seq))
-        state["i"] += 1
         world.step(every)
         return world.tick
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -226,3 +227,26 @@ def test_region_point_queries_do_not_import_matplotlib() -> None:
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stderr
+
+
+def test_point_evaluations_on_floats_give_the_array_paths_bits() -> None:
+    """The control tick's one-point evaluations (gradient, normal, height) on Python floats are the
+    same bits as the NumPy path on 0-d arrays; fails if an operation is reordered (a perturbed
+    coefficient or a fused sum would show in the last place of some of the 2,000 points)."""
+    rng = np.random.default_rng(7)
+    model = QuadricModel(np.array([41.3, 38.9, -2.2, 0.013, -0.021, 0.0107]) * rng.uniform(0.9, 1.1, 6))
+    a, b, c, d, e, f = model.coefficients
+    for x, y, z in rng.uniform(-2e-3, 2e-3, (2000, 3)).tolist():
+        xa, ya = np.asarray(x), np.asarray(y)
+        gx_ref, gy_ref = 2 * a * xa + c * ya + d, 2 * b * ya + c * xa + e
+        assert model.gradient(x, y) == (float(gx_ref), float(gy_ref))
+        m_ref = a * xa * xa + b * ya * ya + c * xa * ya + d * xa + e * ya + f
+        h_ref = float((z - m_ref) / np.sqrt(1.0 + gx_ref * gx_ref + gy_ref * gy_ref))
+        assert model.height_above_m(np.array([x, y, z])) == h_ref
+        n = model.normal(x, y)
+        n_ref = model.normal(np.array([x]), np.array([y]))[0]
+        assert np.allclose(n, n_ref, rtol=0, atol=1e-15)
+        norm = math.sqrt(float(gx_ref) ** 2 + float(gy_ref) ** 2 + 1.0)
+        assert n.tolist() == [-float(gx_ref) / norm, -float(gy_ref) / norm, 1.0 / norm]
+    with pytest.raises(ValueError):
+        model.coefficients[0] = 1.0  # read-only: the float copy cannot go stale

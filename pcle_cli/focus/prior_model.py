@@ -69,7 +69,10 @@ class QuadricModel:
         c = np.asarray(coefficients, dtype=np.float64)
         if c.shape != (6,) or not np.all(np.isfinite(c)):
             raise ModelError(f"prior model: need 6 finite coefficients (a, b, c, d, e, f), got {c.tolist()}")
+        c.flags.writeable = False  # read-only: the float copy below stays theirs
         self.coefficients = c
+        #: The coefficients as Python floats, for the evaluations at one point (every control tick).
+        self._coef_l: tuple[float, ...] = tuple(c.tolist())
         self.region = region
         self.samples_m = np.zeros((0, 3)) if samples_m is None else np.asarray(samples_m, dtype=np.float64).reshape(-1, 3)
         self.rms_residual_m = float(rms_residual_m)
@@ -154,7 +157,9 @@ class QuadricModel:
         return float(z) if np.ndim(z) == 0 else z
 
     def gradient(self, x_m: np.ndarray | float, y_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """(∂M/∂x, ∂M/∂y), vectorised."""
+        """(∂M/∂x, ∂M/∂y), vectorised (two Python floats in: two floats out, the same values)."""
+        if type(x_m) is float and type(y_m) is float:
+            return self._gradient_floats(x_m, y_m)
         a, b, c, d, e, _ = self.coefficients
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
@@ -167,8 +172,7 @@ class QuadricModel:
         floats, the same operations in the same order).
         """
         if type(x_m) is float and type(y_m) is float:
-            gxf, gyf = self.gradient(x_m, y_m)
-            gxf, gyf = float(gxf), float(gyf)
+            gxf, gyf = self._gradient_floats(x_m, y_m)
             norm = math.sqrt(gxf * gxf + gyf * gyf + 1.0)
             return np.array([-gxf / norm, -gyf / norm, 1.0 / norm])
         gx, gy = self.gradient(x_m, y_m)
@@ -183,9 +187,21 @@ class QuadricModel:
         tissue than the in-focus position. ``-height_above_m`` is Algorithm 2's
         ``M(K_c X) - K_a X``.
         """
-        x, y, z = (float(v) for v in np.asarray(p_m, dtype=np.float64).reshape(3))
-        gx, gy = self.gradient(x, y)
-        return float((z - self(x, y)) / np.sqrt(1.0 + gx * gx + gy * gy))
+        x, y, z = np.asarray(p_m, dtype=np.float64).reshape(3).tolist()
+        gx, gy = self._gradient_floats(x, y)
+        a, b, c, d, e, f = self._coef_l
+        m = a * x * x + b * y * y + c * x * y + d * x + e * y + f
+        return (z - m) / math.sqrt(1.0 + gx * gx + gy * gy)
+
+    def _gradient_floats(self, x: float, y: float) -> tuple[float, float]:
+        """:meth:`gradient` at one point on Python floats: the same operations in the same order.
+
+        NumPy's float64 scalars and 0-d arrays round each product and sum as a Python float
+        does (IEEE double, one operation at a time), so the values are the same bits as the
+        array path's (``tests/test_prior_model.py``), at a tenth of the cost.
+        """
+        a, b, c, d, e, _ = self._coef_l
+        return 2 * a * x + c * y + d, 2 * b * y + c * x + e
 
     # ------------------------------------------------------------------ storage
 

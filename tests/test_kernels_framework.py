@@ -111,11 +111,22 @@ def _trace_observations(seconds: float = 6.0) -> list[Observation]:
     return obs
 
 
+def _prior() -> object:
+    """A curved prior over a 3 mm triangle: the trace's tip goes in and out of its region."""
+    from pcle_cli.focus.prior_model import QuadricModel
+    from pcle_cli.focus.region import Region
+
+    return QuadricModel((40.0, 35.0, -3.0, 0.02, -0.01, 0.0107), region=Region.equilateral_triangle(3e-3))
+
+
+@pytest.mark.parametrize("prior", [False, True])
 @pytest.mark.parametrize("make", [hybrid_teleop, hybrid_cooperative])
 @pytest.mark.parametrize("lock", [True, False])
-def test_fused_hybrid_tick_equals_the_sources_python_paths(lock: bool, make) -> None:  # type: ignore[no-untyped-def]
+def test_fused_hybrid_tick_equals_the_sources_python_paths(lock: bool, make, prior: bool) -> None:  # type: ignore[no-untyped-def]
+    """The fused tick gives the Python paths' commands and gate, bit for bit (with a prior model too:
+    its normal is handed to the kernel)."""
     prof = load_profile("default", {"control.lock_orientation": lock})
-    ctx = FrameworkContext(prof, 0.005, 1 / 60, clock_hz=600)
+    ctx = FrameworkContext(prof, 0.005, 1 / 60, clock_hz=600, prior=_prior() if prior else None)
     trace = _trace_observations()
     fused, plain = make(), make()
     plain._fused_step = None
@@ -135,7 +146,7 @@ def test_fused_hybrid_tick_equals_the_sources_python_paths(lock: bool, make) -> 
     for o in trace:
         a, b = fused.step(o), plain.step(o)
         assert a.axial_mode == b.axial_mode and a.info == b.info
-        np.testing.assert_allclose(a.xd_des, b.xd_des, rtol=0.0, atol=1e-12 * (np.abs(b.xd_des).max() + 1e-9))
+        np.testing.assert_array_equal(a.xd_des, b.xd_des)
         modes.add(a.axial_mode)
     ga, gb = fused.axial_source.gate, plain.axial_source.gate
     assert (ga.done_tick, ga.ticks_left, ga._axial_prev) == (gb.done_tick, gb.ticks_left, gb._axial_prev)

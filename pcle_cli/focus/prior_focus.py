@@ -143,10 +143,24 @@ class PriorFocus:
 
     def normal_at(self, tip_p_m: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
         """The axial direction ``n`` for the hybrid law: the model normal inside the region, else ``fallback``."""
-        if self.model is not None and self.in_region(tip_p_m):
+        n = self.model_normal_at(tip_p_m)
+        return n if n is not None else self._unit(fallback)
+
+    def model_normal_at(self, tip_p_m: np.ndarray) -> np.ndarray | None:
+        """The model normal when the tip is inside the registration region, else ``None``.
+
+        :meth:`normal_at` without its fallback (the tip's position read once, on floats), so a
+        caller can form the fallback only when it is needed.
+        """
+        if self.model is None or self.region is None:
+            return None
+        if type(tip_p_m) is np.ndarray and tip_p_m.dtype is _F64 and tip_p_m.shape == (3,):
+            x, y, _ = tip_p_m.tolist()
+        else:
             x, y = np.asarray(tip_p_m, dtype=np.float64).reshape(3)[:2].tolist()
-            return self.model.normal(x, y)
-        return self._unit(fallback)
+        if not self.region.contains(x, y, self.margin_m):
+            return None
+        return self.model.normal(x, y)
 
     def _bounded(self, delta_m: float) -> float:
         m = self.max_step_m
@@ -192,10 +206,16 @@ class PriorFocus:
         px, py, pz = p.tolist()
         if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(q)):
             raise ConfigError(f"axial controller: q and tip position must be finite, got q={q}, p={p.tolist()}")
-        inside = self.kind != "optimizer" and self.in_region(p)
+        # in_region(p) and normal_at(p) on the floats read above (the same tests and values)
+        region = self.region
+        inside = self.kind != "optimizer" and region is not None and bool(region.contains(px, py, self.margin_m))
         first = self.p_prev_m is None
         # On floats: n . dx and |dx - n (n . dx)| (np.dot and np.linalg.norm within rounding).
-        nx, ny, nz = self.normal_at(p, normal).tolist() if inside else self._unit_floats(normal)
+        if inside:
+            assert self.model is not None  # (a region without a model is refused at construction)
+            nx, ny, nz = self.model.normal(px, py).tolist()
+        else:
+            nx, ny, nz = self._unit_floats(normal)
         if first:
             dx = dy = dz = 0.0
         else:

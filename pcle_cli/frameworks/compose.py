@@ -214,9 +214,12 @@ class AutoFocusAxial:
     def normal(self, obs: Observation) -> np.ndarray:
         """Tissue normal estimate from what the controller can know (DESIGN §3)."""
         tip_R = obs.tip_R
-        if (getattr(self.controller, "model", None) is None and type(tip_R) is np.ndarray
-                and tip_R.dtype == np.float64 and tip_R.shape == (3, 3)):
-            # No prior model: minus the shaft direction, normalised (normal_at's fallback on floats)
+        if type(tip_R) is np.ndarray and tip_R.dtype == np.float64 and tip_R.shape == (3, 3):
+            if getattr(self.controller, "model", None) is not None:
+                n = self.controller.model_normal_at(obs.tip_p)  # inside the registration region
+                if n is not None:
+                    return n
+            # Minus the shaft direction, normalised (normal_at's fallback on floats)
             (_, _, x), (_, _, y), (_, _, z) = tip_R.tolist()
             norm = math.sqrt(x * x + y * y + z * z)
             if math.isfinite(norm) and norm >= 1e-12:
@@ -318,7 +321,7 @@ class ComposedFramework:
         fused = type(axial) is AutoFocusAxial and type(lateral) in (TeleopLateral, AdmittanceLateral)
         self._fused_step = (self._teleop_autofocus_step if type(lateral) is TeleopLateral
                             else self._admittance_autofocus_step) if fused else None
-        self._scratch = np.zeros(15)  # _teleop_autofocus_tick's scalars and work space
+        self._scratch = np.zeros(16)  # _teleop_autofocus_tick's scalars and work space
 
     def _combine_generic(self, obs: Observation, xd_lat: np.ndarray,
                          lock: bool) -> tuple[np.ndarray, str, dict[str, Any]]:
@@ -351,12 +354,13 @@ class ComposedFramework:
         """A hybrid-teleop tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, TeleopLateral.velocity_locked(obs))``
-        (within rounding) when the pedal is up, the normal is the shaft's and the arrays are
-        float64; ``None`` (nothing done but the clutch, which is idempotent) otherwise.
+        (within rounding) when the pedal is up and the arrays are float64; ``None`` (nothing done
+        but the clutch, which is idempotent) otherwise. With a prior model the normal is
+        :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
         """
         lat, ax = self.lateral_source, self.axial_source
         gate, mtm_p, mtm_R = ax.gate, obs.mtm_p, obs.mtm_R
-        if gate is None or not ax._shaft_normal or obs.pedal or mtm_p is None or mtm_R is None:
+        if gate is None or obs.pedal or mtm_p is None or mtm_R is None:
             return None
         tip_p, tip_R = obs.tip_p, obs.tip_R
         if not (type(mtm_p) is np.ndarray and type(mtm_R) is np.ndarray and type(tip_p) is np.ndarray
@@ -393,6 +397,11 @@ class ComposedFramework:
         new_frame = obs.frame_index != ax.last_frame_index and obs.frame is not None
         hybrid = ax.mode != "operator" and not new_frame
         sc[14] = 1.0 if hybrid else 0.0
+        if ax._shaft_normal:
+            sc[15] = 0.0  # the kernel writes minus the shaft direction into sc[5:8]
+        else:  # a prior model: its normal inside the region, else the shaft's (PriorFocus.normal_at)
+            sc[5:8] = ax.normal(obs)
+            sc[15] = 1.0
         return tick, new_frame, hybrid
 
     def _fused_done(self, obs: Observation, tick: int, hybrid: bool, new_frame: bool, out: np.ndarray,
@@ -416,12 +425,12 @@ class ComposedFramework:
         """A hybrid-cooperative tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, AdmittanceLateral.velocity_locked(obs))``
-        (within rounding) when the normal is the shaft's and the arrays are float64; ``None``
-        (nothing done) otherwise.
+        (within rounding) when the arrays are float64; ``None`` (nothing done) otherwise. With a
+        prior model the normal is :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
         """
         lat, ax = self.lateral_source, self.axial_source
         gate = ax.gate
-        if gate is None or not ax._shaft_normal:
+        if gate is None:
             return None
         F, tip_p, tip_R = obs.wrench_ee, obs.tip_p, obs.tip_R
         if not (type(F) is np.ndarray and type(tip_p) is np.ndarray and type(tip_R) is np.ndarray

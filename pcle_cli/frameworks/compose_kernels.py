@@ -35,9 +35,10 @@ def _autofocus_tick(tick, tip_p, tip_R, xd_c, speed_m_s, lock, ring, rt, rp, n, 
 @kernel
 def _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out):  # pragma: no cover - compiled
     """The axial half of a fused tick (``sc`` as in :func:`_teleop_autofocus_tick`, ``sc[8:14]`` the
-    lateral twist): the shaft normal, the gate's record, then the hybrid law or the pass-through."""
+    lateral twist): the normal (minus the shaft direction, or with ``sc[15]`` set the one already in
+    ``sc[5:8]``), the gate's record, then the hybrid law or the pass-through."""
     n = sc[5:8]
-    axial = _record_pose(np.int64(sc[4]), tip_p, n, tip_R, True, ring, rt, rp)
+    axial = _record_pose(np.int64(sc[4]), tip_p, n, tip_R, sc[15] == 0.0, ring, rt, rp)
     if ring[2] != 0:
         return 2
     if sc[14] != 0.0:
@@ -53,7 +54,7 @@ def _autofocus_tail(tip_p, tip_R, sc, ring, rt, rp, out):  # pragma: no cover - 
 def _teleop_autofocus_tick(p_mtm, R_mtm, tip_p, tip_R, kp, sc, ring, rt, rp, out):  # pragma: no cover - compiled
     """A hybrid-teleop tick between decisions: the teleop twist, then :func:`_autofocus_tail`.
 
-    ``sc`` = ``[dt_s, max_linear_m_s, axial speed, lock, tick, n (3), xd_lateral (6), hybrid]``
+    ``sc`` = ``[dt_s, max_linear_m_s, axial speed, lock, tick, n (3), xd_lateral (6), hybrid, n given]``
     (``hybrid`` 0: the operator has the axial direction, ``out`` is the lateral twist); the
     axial position ``n . p`` is written back into ``sc[4]``. Returns 0, or 1 (the rotation needs
     the Python path) or 2 (the gate's record failed), with nothing recorded, ``out`` unwritten.

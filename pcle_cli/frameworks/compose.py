@@ -354,7 +354,7 @@ class ComposedFramework:
         """A hybrid-teleop tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, TeleopLateral.velocity_locked(obs))``
-        (within rounding) when the pedal is up and the arrays are float64; ``None`` (nothing done
+        (the same bits: ``tests/test_kernels_framework.py``) when the pedal is up and the arrays are float64; ``None`` (nothing done
         but the clutch, which is idempotent) otherwise. With a prior model the normal is
         :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
         """
@@ -425,7 +425,7 @@ class ComposedFramework:
         """A hybrid-cooperative tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, AdmittanceLateral.velocity_locked(obs))``
-        (within rounding) when the arrays are float64; ``None`` (nothing done) otherwise. With a
+        (the same bits: ``tests/test_kernels_framework.py``) when the arrays are float64; ``None`` (nothing done) otherwise. With a
         prior model the normal is :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
         """
         lat, ax = self.lateral_source, self.axial_source

@@ -241,6 +241,7 @@ def test_point_evaluations_on_floats_give_the_array_paths_bits() -> None:
         gx_ref, gy_ref = 2 * a * xa + c * ya + d, 2 * b * ya + c * xa + e
         assert model.gradient(x, y) == (float(gx_ref), float(gy_ref))
         m_ref = a * xa * xa + b * ya * ya + c * xa * ya + d * xa + e * ya + f
+        assert model(x, y) == float(m_ref)
         h_ref = float((z - m_ref) / np.sqrt(1.0 + gx_ref * gx_ref + gy_ref * gy_ref))
         assert model.height_above_m(np.array([x, y, z])) == h_ref
         n = model.normal(x, y)

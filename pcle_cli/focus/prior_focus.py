@@ -206,16 +206,11 @@ class PriorFocus:
         px, py, pz = p.tolist()
         if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(q)):
             raise ConfigError(f"axial controller: q and tip position must be finite, got q={q}, p={p.tolist()}")
-        # in_region(p) and normal_at(p) on the floats read above (the same tests and values)
-        region = self.region
-        inside = self.kind != "optimizer" and region is not None and bool(region.contains(px, py, self.margin_m))
+        model_n = self.model_normal_at(p)  # None outside the region (and always for "optimizer": no model)
+        inside = model_n is not None
         first = self.p_prev_m is None
         # On floats: n . dx and |dx - n (n . dx)| (np.dot and np.linalg.norm within rounding).
-        if inside:
-            assert self.model is not None  # (a region without a model is refused at construction)
-            nx, ny, nz = self.model.normal(px, py).tolist()
-        else:
-            nx, ny, nz = self._unit_floats(normal)
+        nx, ny, nz = model_n.tolist() if model_n is not None else self._unit_floats(normal)
         if first:
             dx = dy = dz = 0.0
         else:

@@ -149,7 +149,14 @@ class QuadricModel:
     # ------------------------------------------------------------------ evaluation
 
     def __call__(self, x_m: np.ndarray | float, y_m: np.ndarray | float) -> np.ndarray | float:
-        """In-focus axial position z = M(x, y), vectorised (scalars in, float out)."""
+        """In-focus axial position z = M(x, y), vectorised (scalars in, float out).
+
+        Two Python floats take the float path: the same operations in the same order, so the
+        same value (``tests/test_prior_model.py``).
+        """
+        if type(x_m) is float and type(y_m) is float:
+            a, b, c, d, e, f = self._coef_l
+            return a * x_m * x_m + b * y_m * y_m + c * x_m * y_m + d * x_m + e * y_m + f
         a, b, c, d, e, f = self.coefficients
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
@@ -189,9 +196,7 @@ class QuadricModel:
         """
         x, y, z = np.asarray(p_m, dtype=np.float64).reshape(3).tolist()
         gx, gy = self._gradient_floats(x, y)
-        a, b, c, d, e, f = self._coef_l
-        m = a * x * x + b * y * y + c * x * y + d * x + e * y + f
-        return (z - m) / math.sqrt(1.0 + gx * gx + gy * gy)
+        return (z - self(x, y)) / math.sqrt(1.0 + gx * gx + gy * gy)
 
     def _gradient_floats(self, x: float, y: float) -> tuple[float, float]:
         """:meth:`gradient` at one point on Python floats: the same operations in the same order.

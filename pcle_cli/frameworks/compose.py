@@ -354,9 +354,9 @@ class ComposedFramework:
         """A hybrid-teleop tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, TeleopLateral.velocity_locked(obs))``
-        (the same bits: ``tests/test_kernels_framework.py``) when the pedal is up and the arrays are float64; ``None`` (nothing done
-        but the clutch, which is idempotent) otherwise. With a prior model the normal is
-        :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
+        (the same bits: ``tests/test_kernels_framework.py``) when the pedal is up and the arrays
+        are float64; ``None`` (nothing done but the clutch, which is idempotent) otherwise. With a
+        prior model the normal is :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
         """
         lat, ax = self.lateral_source, self.axial_source
         gate, mtm_p, mtm_R = ax.gate, obs.mtm_p, obs.mtm_R
@@ -425,8 +425,9 @@ class ComposedFramework:
         """A hybrid-cooperative tick: one kernel between decisions (the decision on a new frame in Python).
 
         The value of ``AutoFocusAxial.combine_locked(obs, AdmittanceLateral.velocity_locked(obs))``
-        (the same bits: ``tests/test_kernels_framework.py``) when the arrays are float64; ``None`` (nothing done) otherwise. With a
-        prior model the normal is :meth:`AutoFocusAxial.normal`'s, handed to the kernel.
+        (the same bits: ``tests/test_kernels_framework.py``) when the arrays are float64; ``None``
+        (nothing done) otherwise. With a prior model the normal is :meth:`AutoFocusAxial.normal`'s,
+        handed to the kernel.
         """
         lat, ax = self.lateral_source, self.axial_source
         gate = ax.gate

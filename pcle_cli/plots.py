@@ -8,6 +8,7 @@ returns its path.
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,39 @@ def save_figure(fig: Any, path: str | Path, *, dpi: int = 110, tight: bool = Tru
     finally:
         plt.close(fig)
     return Path(path)
+
+
+def draw_aside(draw: Callable[..., Path], *args: Any) -> Callable[[], Path]:
+    """Start ``draw(*args)`` (a figure function) in a forked process; return the wait for its path.
+
+    A study's client draws its figure after the last job, with both CPUs idle and its own
+    analysis still to run: drawn beside the analysis, the figure (about 1.6 s with
+    matplotlib's import) costs no wall time (issue 15, seventeenth round). The child writes
+    the same file the caller would (atomically, as every figure function does). Where ``fork``
+    is not available, or other threads run in this process (a forked copy of a threaded
+    process can deadlock), or the child dies, the figure is drawn here when waited for. An
+    exception of ``draw`` is raised by the wait, in either case.
+    """
+    import multiprocessing
+    import threading
+
+    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
+        return lambda: draw(*args)
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
+    future = pool.submit(draw, *args)
+
+    def wait() -> Path:
+        try:
+            return future.result()
+        except BrokenProcessPool:
+            return draw(*args)
+        finally:
+            pool.shutdown(wait=True)
+
+    return wait
 
 
 def label_3d_axes(ax: Any, x: str = "x [mm]", y: str = "y [mm]", z: str = "z [mm]") -> None:

@@ -67,6 +67,36 @@ def test_tukey_matches_tukey_kramer_formula() -> None:
     assert by[("b", "c")].p < 1e-4 and by[("a", "d")].p > 0.05
 
 
+def test_tukey_without_intervals_has_the_same_differences_and_p_values() -> None:
+    full, bare = tukey(GROUPS), tukey(GROUPS, intervals=False)
+    assert [(r.a, r.b, r.diff, r.p) for r in bare] == [(r.a, r.b, r.diff, r.p) for r in full]
+    assert all(math.isnan(r.ci_low) and math.isnan(r.ci_high) for r in bare)
+    assert all(math.isfinite(r.ci_low) and math.isfinite(r.ci_high) for r in full)
+    assert [(r.a, r.b, r.diff, r.p) for r in analyse_metric("m", GROUPS, intervals=False).tukey] == \
+        [(r.a, r.b, r.diff, r.p) for r in bare]
+
+
+def test_holm_leaves_the_garbage_collector_as_it_found_it() -> None:
+    import gc
+
+    from pcle_cli.studies.stats import holm
+
+    p = [0.01, 0.04, float("nan"), 0.03]
+    assert gc.get_freeze_count() == 0
+    out = holm(p)
+    assert out[:2] + out[3:] == pytest.approx([0.03, 0.06, 0.06]) and math.isnan(out[2])
+    assert gc.get_freeze_count() == 0  # frozen for statsmodels' gc.collect() only
+    keep = [object() for _ in range(10)]
+    gc.freeze()
+    try:
+        frozen = gc.get_freeze_count()
+        holm(p)
+        assert gc.get_freeze_count() == frozen  # a caller's freeze is not undone
+    finally:
+        gc.unfreeze()
+    del keep
+
+
 def test_pair_lookup_flips_sign() -> None:
     st = analyse_metric("m", GROUPS)
     ab, ba = st.pair("a", "b"), st.pair("b", "a")

@@ -24,6 +24,7 @@ tests themselves are the libraries'.
 
 from __future__ import annotations
 
+import gc
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -105,11 +106,16 @@ def one_way_anova(groups: Mapping[str, Sequence[float]]) -> tuple[float, float]:
     return float(res.statistic), float(res.pvalue)
 
 
-def tukey(groups: Mapping[str, Sequence[float]], confidence: float = 0.95) -> tuple[PairResult, ...]:
+def tukey(groups: Mapping[str, Sequence[float]], confidence: float = 0.95,
+          intervals: bool = True) -> tuple[PairResult, ...]:
     """Tukey HSD for every pair ``(a, b)`` with ``a`` before ``b`` in the mapping's order.
 
     Groups with fewer than two finite values are left out (SciPy's test needs two per group;
-    a study that lost trials to failed jobs can leave a framework with one).
+    a study that lost trials to failed jobs can leave a framework with one). Without
+    ``intervals`` the simultaneous confidence intervals are NaN and the differences and
+    p-values are the same: the interval needs the studentized range's quantile, a root search
+    over its numerically integrated CDF (about 0.27 s a metric on the 2-core machine, a third
+    of a 14-user study's analysis), and the study reports no interval (issue 15).
     """
     from scipy import stats
 
@@ -120,28 +126,33 @@ def tukey(groups: Mapping[str, Sequence[float]], confidence: float = 0.95) -> tu
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = stats.tukey_hsd(*data)
-        ci = res.confidence_interval(confidence_level=confidence)
+        nan = np.full(res.statistic.shape, math.nan)
+        ci = res.confidence_interval(confidence_level=confidence) if intervals else None
+        low, high = (ci.low, ci.high) if ci is not None else (nan, nan)
     out = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
             out.append(PairResult(names[i], names[j], float(res.statistic[i, j]), float(res.pvalue[i, j]),
-                                  float(ci.low[i, j]), float(ci.high[i, j])))
+                                  float(low[i, j]), float(high[i, j])))
     return tuple(out)
 
 
-def analyse_metric(metric: str, groups: Mapping[str, Sequence[float]]) -> MetricStats:
-    """Describe, ANOVA and Tukey HSD of one metric; ``groups`` maps group name -> values."""
+def analyse_metric(metric: str, groups: Mapping[str, Sequence[float]], intervals: bool = True) -> MetricStats:
+    """Describe, ANOVA and Tukey HSD of one metric; ``groups`` maps group name -> values.
+
+    ``intervals``: compute Tukey's confidence intervals (:func:`tukey`; NaN without).
+    """
     if not groups:
         raise PcleInputError(f"metric {metric!r}: no groups to compare")
     desc = [describe(v) for v in groups.values()]
     f, p = one_way_anova(groups)
     return MetricStats(metric, tuple(groups), tuple(d[2] for d in desc), tuple(d[0] for d in desc),
-                       tuple(d[1] for d in desc), f, p, tukey(groups))
+                       tuple(d[1] for d in desc), f, p, tukey(groups, intervals=intervals))
 
 
-def analyse(table: Mapping[str, Mapping[str, Sequence[float]]]) -> dict[str, MetricStats]:
+def analyse(table: Mapping[str, Mapping[str, Sequence[float]]], intervals: bool = True) -> dict[str, MetricStats]:
     """:func:`analyse_metric` for every metric of ``{metric: {group: values}}``."""
-    return {m: analyse_metric(m, g) for m, g in table.items()}
+    return {m: analyse_metric(m, g, intervals) for m, g in table.items()}
 
 
 # --------------------------------------------------------------------------- verdicts
@@ -279,7 +290,17 @@ def holm(pvalues: Sequence[float], alpha: float = ALPHA) -> list[float]:
     out = np.full(p.shape, math.nan)
     ok = np.isfinite(p)
     if ok.any():
-        out[ok] = multipletests(p[ok], alpha=alpha, method="holm")[1]
+        # statsmodels' Holm branch ends in gc.collect(): a full collection of the caller's heap
+        # (about 0.09 s a call in a study's client, eight calls a study). Objects alive before
+        # the call are frozen out of it; what the call makes is still collected.
+        mine = gc.get_freeze_count() == 0  # a caller's own freeze is left as it was
+        if mine:
+            gc.freeze()
+        try:
+            out[ok] = multipletests(p[ok], alpha=alpha, method="holm")[1]
+        finally:
+            if mine:
+                gc.unfreeze()
     return [float(v) for v in out]
 
 

@@ -35,7 +35,7 @@ import numpy as np
 from pcle_cli.atomic import write_text_atomic
 from pcle_cli.errors import JobsFailed, PcleInputError
 from pcle_cli.environment import environment
-from pcle_cli.plots import pyplot, save_figure
+from pcle_cli.plots import draw_aside, pyplot, save_figure
 from pcle_cli.profile import Profile, build_profile, profile_to_dict
 
 #: The study's frameworks, in the order of the paper's tables.
@@ -579,7 +579,7 @@ def agreement_of(records: Sequence[dict[str, Any]], bootstrap: bool = False) -> 
     """:func:`agreement_rows` straight from trial records (no bootstrap intervals unless asked; no diagnostics)."""
     from pcle_cli.studies.stats import analyse, paired
 
-    return agreement_rows(analyse(metric_table(records, FRAMEWORKS)),
+    return agreement_rows(analyse(metric_table(records, FRAMEWORKS), intervals=False),
                           paired(paired_table(records, FRAMEWORKS), bootstrap=bootstrap))
 
 
@@ -594,7 +594,7 @@ def analyse_records(records: Sequence[dict[str, Any]], users: int,
     from pcle_cli.studies.stats import analyse, paired
 
     table = metric_table(records, FRAMEWORKS)
-    stats = analyse(table)
+    stats = analyse(table, intervals=False)  # the record holds Tukey's p-values, not its intervals
     pstats = paired(paired_table(records, FRAMEWORKS))
     frameworks = {fw: {m: {"mean": _r(stats[m].mean_of(fw)), "sd": _r(stats[m].sds[i])}
                        for m in METRICS} for i, fw in enumerate(FRAMEWORKS)}
@@ -632,12 +632,15 @@ def diagnostics(records: Sequence[dict[str, Any]],
     ``known`` holds what the jobs already read back from the same files, by ``run_dir``
     (:attr:`Dispatch.diagnostics`); the other trials' folders are read here.
     """
-    from pcle_cli.trial.runs import read_diagnostics
-
     known = known or {}
     per_fw: dict[str, list[dict[str, Any]]] = {fw: [] for fw in FRAMEWORKS}
     for rec in records:
-        diag = known[rec["run_dir"]] if rec["run_dir"] in known else read_diagnostics(rec["run_dir"])
+        if rec["run_dir"] in known:
+            diag = known[rec["run_dir"]]
+        else:  # imported here: the trial modules cost a study's client 0.7 s when every job sent its own
+            from pcle_cli.trial.runs import read_diagnostics
+
+            diag = read_diagnostics(rec["run_dir"])
         if diag is not None:
             per_fw.setdefault(rec["framework"], []).append(diag)
     out: dict[str, dict[str, float | None]] = {}
@@ -830,7 +833,11 @@ def reanalyse(out: Path) -> dict[str, Any]:
 
 def _finish(records: list[dict[str, Any]], users: int, out: Path,
             known_diagnostics: dict[str, dict[str, Any] | None] | None = None) -> dict[str, Any]:
-    result = analyse_records(records, users, known_diagnostics)
+    wait_figure = draw_aside(boxplots, records, out / "study_boxplots.png")  # drawn beside the analysis
+    try:
+        result = analyse_records(records, users, known_diagnostics)
+    finally:
+        figure = wait_figure()
     result["out"] = str(out)
-    result["figures"] = {"boxplots": str(boxplots(records, out / "study_boxplots.png"))}
+    result["figures"] = {"boxplots": str(figure)}
     return result

@@ -109,6 +109,7 @@ class Recorder:
     #: Quality scores still to fill into ``frames`` rows (a :class:`~pcle_cli.trial.frame_pipeline.QualityBatch`;
     #: its ``score()`` runs before the frame table is read or written).
     quality: Any = None
+    _tables: tuple[tuple[int, int], np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def settle_quality(self) -> None:
         """Fill the CPBD and MBM of the frame rows still waiting for them (see :attr:`quality`)."""
@@ -125,10 +126,28 @@ class Recorder:
         self.sampled_index.append(int(index))
         self.sampled_t_s.append(float(t_s))
 
+    def tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """The trajectory and frame rows as float arrays, ``(rows, columns)``, quality scores filled.
+
+        The rows are final once recorded (the quality scores, the one thing filled in later, are
+        settled first), so the arrays are made once per row count: a finished trial's metrics,
+        files and diagnostics read the same arrays instead of converting the lists three times
+        (about 45 ms each for a 180 s trajectory, issue 15, seventeenth round).
+        """
+        self.settle_quality()
+        key = (len(self.traj), len(self.frames))
+        if self._tables is None or self._tables[0] != key:
+            traj = np.asarray(self.traj, dtype=float).reshape(-1, len(TRAJ_COLUMNS))
+            frames = np.asarray(self.frames, dtype=float).reshape(-1, len(FRAME_COLUMNS))
+            traj.flags.writeable = frames.flags.writeable = False  # shared by every reader
+            self._tables = (key, traj, frames)
+        return self._tables[1], self._tables[2]
+
     def columns(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """The recorded trajectory and frame table as column arrays (as :func:`read_run` gives them)."""
-        self.settle_quality()
-        return _columns(self.traj, TRAJ_COLUMNS), _columns(self.frames, FRAME_COLUMNS)
+        traj, frames = self.tables()
+        return ({c: traj[:, i] for i, c in enumerate(TRAJ_COLUMNS)},
+                {c: frames[:, i] for i, c in enumerate(FRAME_COLUMNS)})
 
     def write(self, run_dir: Path, summary: dict[str, Any], timing: dict[str, Any],
               plots: Any | None = None) -> Path:
@@ -137,8 +156,7 @@ class Recorder:
         with atomic_dir(run_dir) as tmp:
             (tmp / "profile.yaml").write_text(yaml.safe_dump(profile_to_dict(self.profile), sort_keys=False), encoding="utf-8")
             (tmp / "meta.json").write_text(_json_dumps(self.meta), encoding="utf-8")
-            traj = np.asarray(self.traj, dtype=float).reshape(-1, len(TRAJ_COLUMNS))
-            frames = np.asarray(self.frames, dtype=float).reshape(-1, len(FRAME_COLUMNS))
+            traj, frames = self.tables()
             (tmp / "trajectory.csv").write_text(_csv_text(TRAJ_COLUMNS, traj), encoding="utf-8")
             (tmp / "frames.csv").write_text(_csv_text(FRAME_COLUMNS, frames), encoding="utf-8")
             stack = np.stack(self.sampled_frames) if self.sampled_frames else np.zeros((0, 1, 1), np.uint8)

@@ -44,7 +44,7 @@ def test_write_npz_writes_classic_entries_without_zip64_extras(tmp_path) -> None
     assert [i.filename for i in infos] == ["frames.npy", "index.npy", "t_s.npy"]
     for info, header in zip(infos, _local_headers(data)):
         version, _flags, method, _time, date, _crc, csize, usize, _name_n, extra_n = header
-        assert version == 20 and method == zipfile.ZIP_DEFLATED  # not 45 (ZIP64)
+        assert version == 20 and method == zipfile.ZIP_STORED  # not 45 (ZIP64); stored: NPZ_DEFLATE_LEVEL None
         assert extra_n == 0 and info.extra == b""  # no ZIP64 extra field
         assert (csize, usize) == (info.compress_size, info.file_size) and usize < 0xFFFFFFFF
         assert date == (0 << 9) | (1 << 5) | 1  # 1980-01-01, like numpy's
@@ -67,18 +67,29 @@ def test_write_npz_uses_zip64_past_the_classic_limit(tmp_path, monkeypatch) -> N
         assert all(np.array_equal(got[k], v) for k, v in arrays.items())
 
 
-def test_write_npz_deflates_at_its_level(tmp_path) -> None:
-    """Each entry is deflated at NPZ_DEFLATE_LEVEL (fails if the ZipInfo's level is not set: zipfile's default is 6)."""
+def test_write_npz_stores_by_default_and_deflates_at_a_given_level(tmp_path) -> None:
+    """Stored by default (NPZ_DEFLATE_LEVEL None: the bytes are the arrays', whatever zlib); a given
+    level deflates each entry at it (fails if the ZipInfo's level is not set: zipfile's default is 6)."""
     import zlib
 
+    assert recorder.NPZ_DEFLATE_LEVEL is None
     frames = np.random.default_rng(0).integers(0, 256, (4, 64, 64), dtype=np.uint8)  # noise: the levels differ
-    write_npz(tmp_path / "f.npz", {"frames": frames})
     buf = io.BytesIO()
     np.lib.format.write_array(buf, frames, allow_pickle=False)
+    write_npz(tmp_path / "s.npz", {"frames": frames})
+    with zipfile.ZipFile(tmp_path / "s.npz") as zf:
+        info = zf.getinfo("frames.npy")
+        assert info.compress_type == zipfile.ZIP_STORED and info.compress_size == len(buf.getvalue())
+        assert zf.read("frames.npy") == buf.getvalue()
     sizes = {}
-    for level in (recorder.NPZ_DEFLATE_LEVEL, 6):
+    for level in (1, 6):
         z = zlib.compressobj(level, zlib.DEFLATED, -15)
         sizes[level] = len(z.compress(buf.getvalue()) + z.flush())
-    assert sizes[recorder.NPZ_DEFLATE_LEVEL] != sizes[6]
-    with zipfile.ZipFile(tmp_path / "f.npz") as zf:
-        assert zf.getinfo("frames.npy").compress_size == sizes[recorder.NPZ_DEFLATE_LEVEL]
+    assert sizes[1] != sizes[6]
+    for level in (1, 6):
+        write_npz(tmp_path / f"d{level}.npz", {"frames": frames}, deflate_level=level)
+        with zipfile.ZipFile(tmp_path / f"d{level}.npz") as zf:
+            info = zf.getinfo("frames.npy")
+            assert info.compress_type == zipfile.ZIP_DEFLATED and info.compress_size == sizes[level]
+        with np.load(tmp_path / f"d{level}.npz") as got:
+            assert np.array_equal(got["frames"], frames)

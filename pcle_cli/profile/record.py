@@ -11,7 +11,7 @@ class RecordConfig(Section):
     """What a run directory keeps besides the per-frame table.
 
     ``frames_keep_hz`` is the rate at which processed frames are kept in ``frames.npz``
-    (uint8, deflated, :func:`pcle_cli.trial.recorder.write_npz`): every ``round(loop.imaging_hz / frames_keep_hz)``-th
+    (uint8, stored, :func:`pcle_cli.trial.recorder.write_npz`): every ``round(loop.imaging_hz / frames_keep_hz)``-th
     frame, at least every frame. The default keeps the 1.5 Hz of the paper's frame-sequence
     figure, so runs stay small and identical to earlier versions; ``pcle mosaic`` wants more
     overlap between kept frames, e.g. ``--set record.frames_keep_hz=15`` (about 13 um of probe

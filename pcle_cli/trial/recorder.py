@@ -189,33 +189,38 @@ class RunData:
 NPZ_CLASSIC_MAX_BYTES = 2**31 - 1 - 2**16
 
 
-#: zlib level of frames.npz's entries (assumption: the sampled frames are fibre-bundle noise, which
-#: deflate shrinks little: 90 frames of 181 x 181 px took 106 ms at numpy's level 6 and 46 ms at
-#: level 1, for 1.76 and 1.87 MB; a study writes 56 of these files, issue 15, thirteenth round).
-NPZ_DEFLATE_LEVEL = 1
+#: zlib level of frames.npz's entries, or ``None`` to store them (assumption, issue 15, seventeenth
+#: round). The sampled frames are fibre-bundle noise: deflate at level 1 shrank a 207-frame stack
+#: (6.78 MB) to 3.84 MB in 168 ms on the 2-core machine (level 6: 3.48 MB in 406 ms), some 8.6 CPU s
+#: over a 14-user study's 56 files. Stored, a study's files hold 345 MB instead of 196 MB, cost a
+#: CRC (4 ms for that stack), and their bytes no longer depend on the zlib build (zlib and zlib-ng
+#: deflate the same data to different bytes; docs/determinism.md). Level 1 from the thirteenth
+#: round, numpy's 6 before it.
+NPZ_DEFLATE_LEVEL: int | None = None
 
 
-def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` as a compressed ``.npz`` (what ``numpy.load`` reads) whose bytes depend on the data only.
+def write_npz(path: Path, arrays: dict[str, np.ndarray], deflate_level: int | None = NPZ_DEFLATE_LEVEL) -> None:
+    """Write ``arrays`` as an ``.npz`` (what ``numpy.load`` reads) whose bytes depend on the data only.
 
     ``numpy.savez_compressed`` forces ZIP64 headers on every entry, and CPython's ``zipfile``
     wrote those differently between patch releases: a run's ``frames.npz`` from Python 3.11.2
     and 3.11.7 held the same arrays with different headers (issue 15, ninth round). Here each
     entry is a classic zip entry (ZIP64 only past :data:`NPZ_CLASSIC_MAX_BYTES`), dated
-    1980-01-01 like numpy's, made on "Unix" whatever the OS, deflated at
-    :data:`NPZ_DEFLATE_LEVEL` (numpy's level, 6, until the thirteenth round of issue 15: the
-    same arrays, in a file about 6 % larger).
+    1980-01-01 like numpy's, made on "Unix" whatever the OS, and stored (``deflate_level``
+    ``None``, the default: :data:`NPZ_DEFLATE_LEVEL`) or deflated at ``deflate_level``.
     """
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    method = zipfile.ZIP_STORED if deflate_level is None else zipfile.ZIP_DEFLATED
+    with zipfile.ZipFile(path, "w", compression=method) as zf:
         for name, value in arrays.items():
             arr = np.asanyarray(value)
             info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            # a ZipInfo given to open() keeps its own level (public as compress_level from CPython 3.13)
-            if hasattr(zipfile.ZipInfo, "compress_level"):
-                info.compress_level = NPZ_DEFLATE_LEVEL  # type: ignore[attr-defined]
-            else:
-                info._compresslevel = NPZ_DEFLATE_LEVEL  # type: ignore[attr-defined]
+            info.compress_type = method
+            if deflate_level is not None:
+                # a ZipInfo given to open() keeps its own level (public as compress_level from CPython 3.13)
+                if hasattr(zipfile.ZipInfo, "compress_level"):
+                    info.compress_level = deflate_level  # type: ignore[attr-defined]
+                else:
+                    info._compresslevel = deflate_level  # type: ignore[attr-defined]
             info.create_system = 3  # "Unix" on every OS (zipfile's default is 0 on Windows)
             info.external_attr = 0o100644 << 16  # a regular file, rw-r--r--
             with zf.open(info, "w", force_zip64=arr.nbytes > NPZ_CLASSIC_MAX_BYTES) as f:

@@ -55,8 +55,8 @@ KERNEL_MODULES: tuple[str, ...] = (
     "control.admittance", "control.hybrid", "control.qp_kernels", "control.safety_kernels", "control.teleop",
     "focus.cr", "focus.metrics", "focus.step_judge", "frameworks.compose_kernels",
     "operator.model", "operator.path", "operator.perception", "operator.tremor", "operator.vision",
-    "sim.mtm_kernels", "sim.output_grid", "sim.robot_kernels", "sim.tissue_kernels", "trial.devices_kernels",
-    "trial.velocity_chain",
+    "sim.mtm_kernels", "sim.output_grid", "sim.robot_kernels", "sim.tissue_kernels", "trial.csv_kernels",
+    "trial.devices_kernels", "trial.velocity_chain",
     "jit",
 )
 

@@ -53,8 +53,12 @@ def _json_dumps(obj: Any) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
-def _csv_text(columns: tuple[str, ...], rows: np.ndarray) -> str:
+def csv_text_reference(columns: tuple[str, ...], rows: np.ndarray) -> str:
     """CSV text of float rows, each value as :func:`_fmt` writes it, built in whole-array steps.
+
+    The reference of the compiled writer the recorder uses
+    (:func:`pcle_cli.trial.csv_kernels.csv_text`, the same text about ten times faster: issue 15,
+    seventeenth round; ``tests/test_csv_text.py`` holds the two equal).
 
     One ``repr`` of a whole list gives every float's shortest round-trip text in C (what
     ``repr(float)`` gives one by one); integer values below 1e15 are written as integers. A value
@@ -156,9 +160,11 @@ class Recorder:
         with atomic_dir(run_dir) as tmp:
             (tmp / "profile.yaml").write_text(yaml.safe_dump(profile_to_dict(self.profile), sort_keys=False), encoding="utf-8")
             (tmp / "meta.json").write_text(_json_dumps(self.meta), encoding="utf-8")
+            from pcle_cli.trial.csv_kernels import csv_text  # numba: imported when a run is written
+
             traj, frames = self.tables()
-            (tmp / "trajectory.csv").write_text(_csv_text(TRAJ_COLUMNS, traj), encoding="utf-8")
-            (tmp / "frames.csv").write_text(_csv_text(FRAME_COLUMNS, frames), encoding="utf-8")
+            (tmp / "trajectory.csv").write_text(csv_text(TRAJ_COLUMNS, traj), encoding="utf-8")
+            (tmp / "frames.csv").write_text(csv_text(FRAME_COLUMNS, frames), encoding="utf-8")
             stack = np.stack(self.sampled_frames) if self.sampled_frames else np.zeros((0, 1, 1), np.uint8)
             write_npz(tmp / "frames.npz", {"frames": stack, "index": np.asarray(self.sampled_index, dtype=np.int64),
                                            "t_s": np.asarray(self.sampled_t_s, dtype=float)})

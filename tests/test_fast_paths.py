@@ -263,9 +263,14 @@ def test_shared_float_helpers_match_numpy() -> None:
         assert _same(clip(v, lo, hi), np.clip(np.array([v]), np.array([lo]), np.array([hi]))[0])
 
 
-def test_vectorised_csv_equals_row_by_row_formatting() -> None:
-    """The whole-array CSV writer gives the bytes of ``_fmt`` applied value by value."""
-    from pcle_cli.trial.recorder import TRAJ_COLUMNS, _csv_text, _fmt
+@pytest.mark.parametrize("writer", ["reference", "compiled"])
+def test_vectorised_csv_equals_row_by_row_formatting(writer: str) -> None:
+    """Both CSV writers (the whole-array Python one and the compiled one the recorder uses) give the
+    bytes of ``_fmt`` applied value by value."""
+    from pcle_cli.trial.csv_kernels import csv_text
+    from pcle_cli.trial.recorder import TRAJ_COLUMNS, _fmt, csv_text_reference
+
+    _csv_text = csv_text_reference if writer == "reference" else csv_text
 
     rng = np.random.default_rng(15)
     k = len(TRAJ_COLUMNS)

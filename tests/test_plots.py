@@ -48,17 +48,24 @@ def test_with_other_threads_running_the_figure_is_drawn_at_the_wait(tmp_path: Pa
         other.join()
 
 
-def _pid(path: Path) -> Path:
+def test_a_figure_is_drawn_in_another_process_when_the_caller_has_no_other_thread(tmp_path: Path) -> None:
+    """In a fresh interpreter (a test process may have threads left by other tests): the child's pid."""
     import os
+    import subprocess
+    import sys
 
-    path.write_text(str(os.getpid()))
-    return path
-
-
-def test_a_figure_is_drawn_in_another_process_when_this_one_has_no_other_thread(tmp_path: Path) -> None:
-    import os
-
-    if threading.active_count() > 1:
-        pytest.skip("another thread runs in this test process: draw_aside draws here, as the test above checks")
-    got = draw_aside(_pid, tmp_path / "pid.txt")()
-    assert int(got.read_text()) != os.getpid()
+    script = (
+        "import os, sys\n"
+        "from pathlib import Path\n"
+        "from pcle_cli.plots import draw_aside\n"
+        "def pid(path):\n"
+        "    path.write_text(str(os.getpid()))\n"
+        "    return path\n"
+        "got = draw_aside(pid, Path(sys.argv[1]))()\n"
+        "print(os.getpid(), got.read_text())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script, str(tmp_path / "pid.txt")], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert out.returncode == 0, out.stderr
+    parent, child = out.stdout.split()
+    assert parent != child

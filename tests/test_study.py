@@ -345,3 +345,19 @@ def test_cost_by_kind_divides_each_kinds_cpu_by_its_simulated_seconds() -> None:
     assert got["teleop"] == {"simulated_s": 40.0, "cpu_s": 2.0, "cpu_ms_per_simulated_s": 50.0}
     assert got["hybrid-teleop"] == {"simulated_s": 20.0, "cpu_s": 2.0, "cpu_ms_per_simulated_s": 100.0}
     assert got["hybrid-teleop scan"] == {"simulated_s": 12.0, "cpu_s": 0.6, "cpu_ms_per_simulated_s": 50.0}
+
+
+def test_the_status_hook_imports_the_analysis_once_the_jobs_run_and_passes_every_status_on() -> None:
+    import sys
+    from types import SimpleNamespace
+
+    from pcle_cli.studies.study import _importing_the_analysis
+
+    seen: list[int] = []
+    hook = _importing_the_analysis(lambda st: seen.append(st.running))
+    hook(SimpleNamespace(running=0))
+    hook(SimpleNamespace(running=2))
+    hook(SimpleNamespace(running=1))
+    assert seen == [0, 2, 1]
+    assert "scipy.stats" in sys.modules and "statsmodels.stats.multitest" in sys.modules
+    _importing_the_analysis(None)(SimpleNamespace(running=1))  # no caller's hook: nothing to pass on

@@ -719,7 +719,7 @@ def run_study(profile: Profile, opts: StudyOptions,
         write_text_atomic(out / PLAN, json.dumps({"kind": "pcle-study-plan", "users": opts.users, "seed": opts.seed,
                                                   "profile": profile_to_dict(profile)}, indent=2) + "\n")
     run = dispatch(jobs, opts.runner if opts.runner is not None else opts.jobs, on_done=on_done,
-                   on_status=on_status, skip_complete=resume)
+                   on_status=_importing_the_analysis(on_status), skip_complete=resume)
     done = {r["label"] for r in run.records}
     if not run.records:
         first = run.missing()[0] if run.missing() else {"name": "-", "error": "no jobs"}
@@ -741,6 +741,32 @@ def run_study(profile: Profile, opts: StudyOptions,
     write_text_atomic(out / TIMING, json.dumps(timing, indent=2) + "\n")
     result["timing"] = timing
     return result
+
+
+def _importing_the_analysis(on_status: Callable[[Any], None] | None) -> Callable[[Any], None]:
+    """``on_status`` that first imports the analysis' libraries, once the first jobs run.
+
+    SciPy's statistics, statsmodels and matplotlib (for the figure, drawn in a process forked
+    from the client) take about 2 s to import. After the last job the client imports them with
+    both CPUs idle; while the workers run, the same import takes half of that from the study's
+    wall time (issue 15, seventeenth round). It runs in the thread
+    that reports the status, after the workers have started (a local pool forks them at its
+    first submission), so no worker inherits a half-imported module.
+    """
+    imported = False
+
+    def status(st: Any) -> None:
+        nonlocal imported
+        if not imported and getattr(st, "running", 0) > 0:
+            imported = True
+            import scipy.stats  # noqa: F401
+            import statsmodels.stats.multitest  # noqa: F401
+
+            pyplot()
+        if on_status is not None:
+            on_status(st)
+
+    return status
 
 
 def cost_by_kind(records: Sequence[dict[str, Any]], jobs: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:

@@ -749,9 +749,9 @@ def _importing_the_analysis(on_status: Callable[[Any], None] | None) -> Callable
     SciPy's statistics, statsmodels and matplotlib (for the figure, drawn in a process forked
     from the client) take about 2 s to import. After the last job the client imports them with
     both CPUs idle; while the workers run, the same import takes half of that from the study's
-    wall time (issue 15, seventeenth round). It runs in the thread
-    that reports the status, after the workers have started (a local pool forks them at its
-    first submission), so no worker inherits a half-imported module.
+    wall time (issue 15, seventeenth round). It runs in the thread that reports the status,
+    after the workers have started (a local pool forks them at its first submission), so no
+    worker inherits a half-imported module.
     """
     imported = False
 

@@ -9,7 +9,8 @@ come from Ryu (Adams 2018), which finds the same shortest, correctly rounded dig
 64-bit arithmetic and two tables of 128-bit powers of five, and :func:`_put_float` lays them out
 as ``float.__repr__`` does (``format_float_short`` with ``'r'``: positional for decimal exponents
 in [-4, 16), else ``d.ddde+XX``; ``.0`` after an integral value). ``tests/test_csv_text.py``
-holds the text equal to ``repr`` over millions of random bit patterns and the edge cases.
+holds the text equal to the Python writer's over 400,000 doubles from random bit patterns and
+the edge cases.
 
 There is no library that gives ``repr``'s text faster: NumPy's ``astype(str)`` (Dragon4) is
 slower than ``repr`` and JSON encoders format exponents their own way.

@@ -126,9 +126,11 @@ def tukey(groups: Mapping[str, Sequence[float]], confidence: float = 0.95,
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = stats.tukey_hsd(*data)
-        nan = np.full(res.statistic.shape, math.nan)
-        ci = res.confidence_interval(confidence_level=confidence) if intervals else None
-        low, high = (ci.low, ci.high) if ci is not None else (nan, nan)
+        if intervals:
+            ci = res.confidence_interval(confidence_level=confidence)
+            low, high = ci.low, ci.high
+        else:
+            low = high = np.full(res.statistic.shape, math.nan)
     out = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):

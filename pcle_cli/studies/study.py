@@ -757,7 +757,7 @@ def _importing_the_analysis(on_status: Callable[[Any], None] | None) -> Callable
 
     def status(st: Any) -> None:
         nonlocal imported
-        if not imported and getattr(st, "running", 0) > 0:
+        if not imported and st.running > 0:
             imported = True
             import scipy.stats  # noqa: F401
             import statsmodels.stats.multitest  # noqa: F401

@@ -204,6 +204,16 @@ def shortest_digits(bits: np.uint64) -> tuple[np.uint64, int]:  # pragma: no cov
 
 
 @kernel
+def _n_digits(v: np.uint64) -> int:  # pragma: no cover - compiled
+    """How many decimal digits ``v`` has (one for zero)."""
+    n = 1
+    while v >= _TEN:
+        v = v // _TEN
+        n += 1
+    return n
+
+
+@kernel
 def _put_digits(out: np.ndarray, pos: int, v: np.uint64, n: int) -> None:  # pragma: no cover - compiled
     """Write the ``n`` decimal digits of ``v`` at ``out[pos:pos + n]``."""
     for t in range(n - 1, -1, -1):
@@ -228,11 +238,7 @@ def _put_float(out: np.ndarray, pos: int, x: float, bits: np.uint64) -> int:  # 
         out[pos], out[pos + 1], out[pos + 2] = 48, 46, 48  # 0.0
         return pos + 3
     digits, e = shortest_digits(bits)
-    n = 1
-    v = digits
-    while v >= _TEN:
-        v = v // _TEN
-        n += 1
+    n = _n_digits(digits)
     decpt = e + n  # the value is 0.d1d2...dn x 10**decpt
     if decpt <= -4 or decpt > 16:  # d.ddd e+XX
         _put_digits(out, pos + 1, digits, n)
@@ -280,12 +286,9 @@ def _put_int(out: np.ndarray, pos: int, x: float) -> int:  # pragma: no cover - 
         out[pos] = 45
         pos += 1
         v = -v
-    n = 1
-    w = v
-    while w >= 10:
-        w //= 10
-        n += 1
-    _put_digits(out, pos, np.uint64(v), n)
+    u = np.uint64(v)
+    n = _n_digits(u)
+    _put_digits(out, pos, u, n)
     return pos + n
 
 

@@ -150,8 +150,7 @@ class Recorder:
     def columns(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """The recorded trajectory and frame table as column arrays (as :func:`read_run` gives them)."""
         traj, frames = self.tables()
-        return ({c: traj[:, i] for i, c in enumerate(TRAJ_COLUMNS)},
-                {c: frames[:, i] for i, c in enumerate(FRAME_COLUMNS)})
+        return _columns(traj, TRAJ_COLUMNS), _columns(frames, FRAME_COLUMNS)
 
     def write(self, run_dir: Path, summary: dict[str, Any], timing: dict[str, Any],
               plots: Any | None = None) -> Path:
@@ -265,7 +264,7 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
     n = len(columns)
     fast = _parsed_rows(lines, n)
     if fast is not None:
-        return {c: fast[:, i] for i, c in enumerate(columns)}
+        return _columns(fast, columns)
     rows = []
     for i, line in enumerate(lines[1:], start=2):
         fields = line.split(",")

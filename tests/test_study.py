@@ -347,17 +347,45 @@ def test_cost_by_kind_divides_each_kinds_cpu_by_its_simulated_seconds() -> None:
     assert got["hybrid-teleop scan"] == {"simulated_s": 12.0, "cpu_s": 0.6, "cpu_ms_per_simulated_s": 50.0}
 
 
-def test_the_status_hook_imports_the_analysis_once_the_jobs_run_and_passes_every_status_on() -> None:
-    import sys
+def test_the_analysis_is_imported_once_a_scan_or_trial_has_finished(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """``on_busy`` fires once, at the first status after a result that is not a cache task's."""
     from types import SimpleNamespace
 
-    from pcle_cli.studies.study import _importing_the_analysis
+    import pcle_cli.studies.runner as runner_mod
+    from pcle_cli.studies.study import cache_task, dispatch, import_the_analysis, plan_study
 
-    seen: list[int] = []
-    hook = _importing_the_analysis(lambda st: seen.append(st.running))
-    hook(SimpleNamespace(running=0))
-    hook(SimpleNamespace(running=2))
-    hook(SimpleNamespace(running=1))
-    assert seen == [0, 2, 1]
+    got: dict = {}
+
+    class Captured(Exception):
+        pass
+
+    def capture(tasks, *args, on_status=None, on_result=None, **kwargs):
+        got.update(tasks=tasks, on_status=on_status, on_result=on_result)
+        raise Captured
+
+    monkeypatch.setattr(runner_mod, "run_tasks", capture)
+    jobs = plan_study(Profile(), StudyOptions(users=3, out=tmp_path / "s"))
+    fired: list[int] = []
+    passed: list[int] = []
+    with pytest.raises(Captured):
+        dispatch(jobs, 2, on_status=lambda st: passed.append(st.done), on_busy=lambda: fired.append(len(passed)))
+    caches = [t for t in got["tasks"] if t.fn is cache_task]
+    status = got["on_status"]
+    status(SimpleNamespace(done=0, running=2))
+    got["on_result"](caches[0], {"cached": True, "error": None})
+    status(SimpleNamespace(done=1, running=2))
+    assert fired == []  # a cache task's result does not count
+    scan = next(t for t in got["tasks"] if t.name.endswith("scan"))
+    monkeypatch.setattr("pcle_cli.studies.study.commit_scan", lambda job, result: None)
+    got["on_result"](scan, {})
+    status(SimpleNamespace(done=2, running=0))
+    assert fired == []  # nothing runs
+    status(SimpleNamespace(done=2, running=2))
+    status(SimpleNamespace(done=3, running=2))
+    assert fired == [3] and passed == [0, 1, 2, 2, 3]  # once, before the fourth status is passed on
+
+    import sys
+
+    import_the_analysis()
     assert "scipy.stats" in sys.modules and "statsmodels.stats.multitest" in sys.modules
-    _importing_the_analysis(None)(SimpleNamespace(running=1))  # no caller's hook: nothing to pass on

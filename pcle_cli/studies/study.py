@@ -282,13 +282,21 @@ def _scan_on_disk(job: Job) -> dict[str, Any] | None:
 def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
              on_done: Callable[[dict[str, Any]], None] | None = None,
              on_status: Callable[[Any], None] | None = None,
-             skip_complete: bool = False) -> Dispatch:
+             skip_complete: bool = False,
+             on_busy: Callable[[], None] | None = None) -> Dispatch:
     """Run ``jobs`` as separate scan and trial jobs on ``runner`` (a RunnerSpec or a process count).
 
     Scans and trials are scheduled longest chain first (a scan before the trials it feeds);
     every result is written by this process as it arrives. With ``skip_complete`` (``--resume``)
     a trial whose run directory is COMPLETE and whose record exists is read back instead of
     run, and a scan whose record is on disk feeds its trials from there.
+
+    ``on_busy`` is called once, in the thread that reports the status, at the first status
+    after a scan or a trial has finished while tasks still run: the worker that finished it has
+    just been handed its next task and the others are in the middle of theirs, scans and trials
+    of seconds, so the client can do a second of its own work with little chance of keeping a
+    worker waiting for its next task (at the first status the workers run the participants'
+    half-second cache tasks).
     """
     from pcle_cli.studies.runner import Task, run_tasks
 
@@ -359,9 +367,13 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
         by_name[job.label] = job
     tasks = list(caches.values()) + list(scans.values()) + tasks
 
+    long_done = False
+
     def on_result(task: Task, result: dict[str, Any]) -> None:
+        nonlocal long_done
         if task.fn is cache_task:  # its work is in the disk cache
             return
+        long_done = True
         job = by_name[task.name]
         if task.fn is scan_task:
             commit_scan(job, result)
@@ -373,7 +385,19 @@ def dispatch(jobs: Sequence[Job], runner: Any = 1, *,
         if on_done is not None:
             on_done(rec)
 
-    report = run_tasks(tasks, runner, on_result=on_result, on_status=on_status, given=given)
+    status_hook = on_status
+    if on_busy is not None:
+        fired = False
+
+        def status_hook(st: Any) -> None:
+            nonlocal fired
+            if not fired and long_done and st.running > 0:
+                fired = True
+                on_busy()
+            if on_status is not None:
+                on_status(st)
+
+    report = run_tasks(tasks, runner, on_result=on_result, on_status=status_hook, given=given)
     return Dispatch(sorted(records, key=lambda r: tuple(r["key"])), report.failures, report, skipped, read_back)
 
 
@@ -719,7 +743,7 @@ def run_study(profile: Profile, opts: StudyOptions,
         write_text_atomic(out / PLAN, json.dumps({"kind": "pcle-study-plan", "users": opts.users, "seed": opts.seed,
                                                   "profile": profile_to_dict(profile)}, indent=2) + "\n")
     run = dispatch(jobs, opts.runner if opts.runner is not None else opts.jobs, on_done=on_done,
-                   on_status=_importing_the_analysis(on_status), skip_complete=resume)
+                   on_status=on_status, skip_complete=resume, on_busy=import_the_analysis)
     done = {r["label"] for r in run.records}
     if not run.records:
         first = run.missing()[0] if run.missing() else {"name": "-", "error": "no jobs"}
@@ -743,30 +767,20 @@ def run_study(profile: Profile, opts: StudyOptions,
     return result
 
 
-def _importing_the_analysis(on_status: Callable[[Any], None] | None) -> Callable[[Any], None]:
-    """``on_status`` that first imports the analysis' libraries, once the first jobs run.
+def import_the_analysis() -> None:
+    """Import the analysis' libraries: SciPy's statistics, statsmodels and matplotlib.
 
-    SciPy's statistics, statsmodels and matplotlib (for the figure, drawn in a process forked
-    from the client) take about 2 s to import. After the last job the client imports them with
-    both CPUs idle; while the workers run, the same import takes half of that from the study's
-    wall time (issue 15, seventeenth round). It runs in the thread that reports the status,
-    after the workers have started (a local pool forks them at its first submission), so no
-    worker inherits a half-imported module.
+    They take 1-2 s to import. After the last job the client would import them with both CPUs
+    idle; :func:`run_study` has :func:`dispatch` call it (``on_busy``) once the first scan or
+    trial has finished, while the workers run others (issue 15, eighteenth round: at the first
+    status, as the seventeenth round had it, the workers finished their half-second cache tasks
+    during the import and waited for it, 0.5-1.5 s). A local pool has forked its workers by then, so no worker inherits a half-imported module, and
+    the figure's forked process inherits matplotlib.
     """
-    imported = False
+    import scipy.stats  # noqa: F401
+    import statsmodels.stats.multitest  # noqa: F401
 
-    def status(st: Any) -> None:
-        nonlocal imported
-        if not imported and st.running > 0:
-            imported = True
-            import scipy.stats  # noqa: F401
-            import statsmodels.stats.multitest  # noqa: F401
-
-            pyplot()
-        if on_status is not None:
-            on_status(st)
-
-    return status
+    pyplot()
 
 
 def cost_by_kind(records: Sequence[dict[str, Any]], jobs: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:

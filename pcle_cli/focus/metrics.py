@@ -46,6 +46,36 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return g
 
 
+def percentile_linear(values: np.ndarray, q: float) -> float:
+    """``float(np.percentile(values, q))`` (method "linear") of a float array, by one partition.
+
+    NumPy's own call costs about 40 us on the 2,116 values of a frame's gradient sample, most
+    of it in Python; this takes the two order statistics around the virtual index
+    ``(n - 1) q / 100`` with one ``np.partition`` (and the largest value, as NumPy does, which
+    is NaN when any value is) and interpolates as NumPy's ``_lerp`` does: in the array's
+    dtype, from ``b`` when the weight is at least 0.5. The same value, bit for bit, for float32
+    and float64 samples of any size (``tests/test_metrics_percentile.py``); other dtypes, and
+    ``q`` outside [0, 100], go to NumPy.
+    """
+    arr = np.asarray(values)
+    n = arr.size
+    if arr.dtype not in (np.float32, np.float64) or n == 0 or not 0.0 <= q <= 100.0:
+        return float(np.percentile(arr, q))
+    vi = (n - 1) * (float(q) / 100.0)  # NumPy: (n - 1) * true_divide(q, 100)
+    prev = math.floor(vi)
+    if vi >= n - 1:
+        prev = nxt = n - 1
+    else:
+        nxt = prev + 1
+    part = np.partition(arr.reshape(-1), sorted({0, prev, nxt, n - 1}))
+    if math.isnan(part[n - 1]):
+        return math.nan
+    a, b = part[prev], part[nxt]  # scalars of the array's dtype
+    t = vi - prev
+    diff = b - a
+    return float(b - diff * (1 - t) if t >= 0.5 else a + diff * t)
+
+
 def canny_vertical_edges(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return (edge mask, horizontal gradient g_x) for the vertical Canny edges of ``img``.
 
@@ -68,7 +98,7 @@ def canny_vertical_edges(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     dx = cv2.multiply(gx, scale).astype(np.int16)
     dy = cv2.multiply(gy, scale).astype(np.int16)
     mag = cv2.magnitude(gx, gy)
-    high = float(np.percentile(mag[::4, ::4], 100.0 * CANNY_NOT_EDGE_FRACTION)) * scale  # 1/16 sample
+    high = percentile_linear(mag[::4, ::4], 100.0 * CANNY_NOT_EDGE_FRACTION) * scale  # 1/16 sample
     if high <= 0.0:
         return empty, gx
     edges = cv2.Canny(dx, dy, CANNY_LOW_RATIO * high, high, L2gradient=True)

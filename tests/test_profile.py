@@ -88,6 +88,24 @@ def test_version(cli) -> None:
     assert res.exit_code == 0 and "pcle" in res.stdout
 
 
+def test_libyaml_emitter_writes_what_the_python_emitter_writes(tmp_path: Path) -> None:
+    """A run's profile.yaml is the same text whichever emitter PyYAML has (profile.profile_yaml)."""
+    import yaml
+
+    from pcle_cli.profile import build_profile, load_profile, profile_to_dict, profile_yaml
+    from pcle_cli.studies.study import StudyOptions, plan_study
+
+    if not getattr(yaml, "__with_libyaml__", False):
+        pytest.skip("PyYAML was built without libyaml")
+    profiles = [load_profile(p) for p in sorted((Path(__file__).parents[1] / "profiles").glob("*.yaml"))]
+    profiles += [build_profile(j.profile) for j in plan_study(load_profile(), StudyOptions(users=14, out=tmp_path))]
+    extra = {"a": "text: with a colon", "b": "x" * 120, "c": [1e-300, float("inf"), -0.0, 12], "d": None, "e": "é"}
+    for data in [profile_to_dict(p) for p in profiles] + [extra]:
+        assert yaml.dump(data, Dumper=yaml.CSafeDumper, sort_keys=False) == yaml.safe_dump(data, sort_keys=False)
+    assert profile_yaml(profiles[0]) == yaml.safe_dump(profile_to_dict(profiles[0]), sort_keys=False)
+    assert len(profiles) > 50
+
+
 def test_libyaml_loader_reads_what_the_python_loader_reads() -> None:
     import yaml
 

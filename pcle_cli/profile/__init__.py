@@ -33,7 +33,7 @@ from pcle_cli.profile.record import RecordConfig
 from pcle_cli.profile.ros import RosConfig
 from pcle_cli.profile.sim import (EyeConfig, ImagingConfig, LoopConfig, PatientConfig, PatientStep, RobotConfig,
                                   TipForceConfig, TissueConfig)
-from pcle_cli.profile.yaml_numbers import load_yaml
+from pcle_cli.profile.yaml_numbers import dump_yaml, load_yaml
 
 
 __all__ = [
@@ -74,6 +74,7 @@ __all__ = [
     "parse_set_option",
     "profile_dirs",
     "profile_to_dict",
+    "profile_yaml",
 ]
 
 
@@ -252,6 +253,11 @@ def load_profile(name_or_path: str = "default", overrides: dict[str, Any] | None
 def profile_to_dict(profile: Profile) -> dict[str, Any]:
     """A plain, JSON- and YAML-safe mapping of the resolved profile."""
     return _tuples_to_lists(profile.model_dump(mode="python"))
+
+
+def profile_yaml(profile: Profile) -> str:
+    """The resolved profile as YAML text (what a run directory's ``profile.yaml`` holds)."""
+    return dump_yaml(profile_to_dict(profile))
 
 
 def _tuples_to_lists(data: Any) -> Any:

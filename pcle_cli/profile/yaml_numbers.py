@@ -1,4 +1,4 @@
-"""YAML reading with every number Python's ``float()`` reads: ``1e6``, ``1.0e1``, ``1_000.5``, ``inf``, ``nan``.
+"""YAML reading with every number Python's ``float()`` reads: ``1e6``, ``1.0e1``, ``1_000.5``, ``inf``, ``nan``; and YAML writing.
 
 PyYAML resolves plain scalars by the YAML 1.1 rules, whose float pattern needs a dot and a
 signed exponent: ``1e6`` and ``1.0e1`` stay strings there, and a profile key set to them
@@ -52,3 +52,16 @@ for _loader in (NumberLoader, CNumberLoader):
 def load_yaml(text: str) -> Any:
     """``yaml.safe_load`` with :class:`NumberLoader` (on libyaml's parser when there is one)."""
     return yaml.load(text, Loader=CNumberLoader or NumberLoader)  # noqa: S506 - SafeLoader subclasses
+
+
+def dump_yaml(data: Any) -> str:
+    """``yaml.safe_dump(data, sort_keys=False)``, on libyaml's emitter when PyYAML was built with it.
+
+    The representer is PyYAML's Python ``SafeRepresenter`` in both, so numbers are formatted
+    alike; the two emitters gave the same text for every built-in profile and every participant
+    profile of a study (``tests/test_profile.py``), so a run's ``profile.yaml`` does not depend on
+    which one wrote it. About 4x faster on a profile (2.7 against 11.3 ms; issue 15, eighteenth
+    round: a study writes one per trial).
+    """
+    dumper = yaml.CSafeDumper if getattr(yaml, "__with_libyaml__", False) else yaml.SafeDumper
+    return yaml.dump(data, Dumper=dumper, sort_keys=False)

@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from scipy.spatial.transform import Rotation
 
 from pcle_cli.control.safety import SafetyLimits, SafetyMonitor
@@ -43,7 +42,7 @@ from pcle_cli.focus.metrics import cpbd as cpbd_score
 from pcle_cli.focus.metrics import mbm as mbm_score
 from pcle_cli.frameworks.base import Command, FrameworkContext, Observation
 from pcle_cli.frameworks.registry import get_spec
-from pcle_cli.profile import Profile, profile_to_dict
+from pcle_cli.profile import Profile, profile_yaml
 from pcle_cli.ros.bag import META_TOPIC, PROFILE_TOPIC, BagWriter
 from pcle_cli.ros.convert import image_of, joy_pressed, pose_of, twist_linear, wrench_of
 from pcle_cli.ros.haptics import MTMHaptics
@@ -382,7 +381,7 @@ class RosRun:
         assert first is not None
         self.t0_ns = first.stamp_ns
         if self.bag is not None:
-            self.bag.write_text(PROFILE_TOPIC, node.now_ns(), yaml.safe_dump(profile_to_dict(self.profile), sort_keys=False))
+            self.bag.write_text(PROFILE_TOPIC, node.now_ns(), profile_yaml(self.profile))
             self._bag_meta(node.now_ns())
             node.attach_bag(self.bag)
         if self.lateral == "teleop" and self.ros_cfg.mtm_haptics:

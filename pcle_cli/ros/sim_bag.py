@@ -15,9 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from pcle_cli.profile import Profile, profile_to_dict
+from pcle_cli.profile import Profile, profile_yaml
 from pcle_cli.ros import messages as rm
 from pcle_cli.ros.bag import META_TOPIC, PROFILE_TOPIC, BagWriter
 from pcle_cli.trial.loop import Trial, TrialOptions, write_run
@@ -39,7 +38,7 @@ class BaggedTrial(Trial):
         self._topics = {k: ros.topic(k) for k in ("image", "sher_pose", "mtm_measured_cp", "mtm_measured_cv", "clutch",
                                                   "force", "truth", "sher_velocity", "task_done")}
         t = self._ns()
-        bag.write_text(PROFILE_TOPIC, t, yaml.safe_dump(profile_to_dict(profile), sort_keys=False))
+        bag.write_text(PROFILE_TOPIC, t, profile_yaml(profile))
         self._meta(None)
 
     def _ns(self) -> int:

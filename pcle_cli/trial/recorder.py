@@ -31,7 +31,7 @@ import yaml
 from pcle_cli.atomic import atomic_dir, is_complete
 from pcle_cli.environment import environment
 from pcle_cli.errors import PcleInputError, RunDirectoryError
-from pcle_cli.profile import Profile, build_profile, load_yaml, profile_to_dict
+from pcle_cli.profile import Profile, build_profile, load_yaml, profile_yaml
 
 #: The files of a run directory that say when and where it was made, not what it is: the only ones
 #: that two runs of the same seed and profile on the same software may hold different bytes in.
@@ -157,7 +157,7 @@ class Recorder:
         """Write every file of the run directory; nothing is left half-written."""
         self.settle_quality()
         with atomic_dir(run_dir) as tmp:
-            (tmp / "profile.yaml").write_text(yaml.safe_dump(profile_to_dict(self.profile), sort_keys=False), encoding="utf-8")
+            (tmp / "profile.yaml").write_text(profile_yaml(self.profile), encoding="utf-8")
             (tmp / "meta.json").write_text(_json_dumps(self.meta), encoding="utf-8")
             from pcle_cli.trial.csv_kernels import csv_text  # numba: imported when a run is written
 

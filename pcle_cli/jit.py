@@ -47,6 +47,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 from pcle_cli.cache_dir import cache_root
 
 #: Every module that declares kernels (``tests/test_kernels_framework.py`` checks the list against
@@ -103,3 +105,29 @@ KERNEL_OPTIONS: dict[str, Any] = {"cache": True, "fastmath": False, "error_model
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a hot-path kernel (``numba.njit`` with :data:`KERNEL_OPTIONS`)."""
     return numba.njit(**KERNEL_OPTIONS)(fn)  # type: ignore[no-any-return]
+
+
+def argument_kinds(args: tuple[Any, ...]) -> tuple[Any, ...]:
+    """What numba's type of each argument depends on: an array's dtype, dimensions, layout,
+    writeability and alignment; the type of anything else (cheaper than numba's typeof)."""
+    return tuple((a.dtype.num, a.ndim, a.flags.c_contiguous, a.flags.f_contiguous, a.flags.writeable, a.flags.aligned)
+                 if type(a) is np.ndarray else type(a) for a in args)
+
+
+def entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:
+    """The compiled entry of kernel ``dispatcher`` for the types of ``args`` (the dispatcher itself if none).
+
+    numba's dispatcher works out the type of every argument on every call (~0.1 us an array
+    argument, most of a 29-argument call's cost in the loop); the compiled entry point only
+    unboxes them. It checks an array's dtype but not its dimensions or layout, so it is only
+    called with arguments of the types it was looked up for: the same buffers, or ones the
+    owners make the same way (C-contiguous float64). A caller whose buffers may be replaced
+    checks their kinds (:func:`argument_kinds`) again whenever they may have changed, and looks
+    the entry up again if they did. Look it up after a first call through the dispatcher (which
+    compiles or loads the overload); before that it returns the dispatcher.
+    """
+    overloads = getattr(dispatcher, "overloads", None)
+    if overloads is None:  # NUMBA_DISABLE_JIT: a plain function
+        return dispatcher
+    compiled = overloads.get(tuple(dispatcher.typeof_pyval(a) for a in args))
+    return dispatcher if compiled is None else compiled.entry_point

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from pcle_cli.frozen import frozen_instance
-from pcle_cli.jit import kernel
+from pcle_cli.jit import argument_kinds, entry_point, kernel
 from pcle_cli.operator.path import PathTracker, TaskPath, _track
 from pcle_cli.operator.perception import (SEE_DRAWS_LOW, SEE_NO_DRAWS, SEE_RING_FULL, SEE_TIME_BACKWARDS, Percept,
                                           Perception, _delayed, _see, _tip_xy)
@@ -196,9 +196,9 @@ class Operator:
                               tracker.window_m, tracker.tolerance_m, path._end_x, path._end_y, path._length,
                               self.motor.tau_s])
         #: :func:`_step`'s compiled entry for this operator's argument types (None: go through
-        #: numba's dispatcher on the next tick, which then finds it; see _entry_point).
+        #: numba's dispatcher on the next tick, which then finds it; see pcle_cli.jit.entry_point).
         self._step_entry: Any = None
-        #: The kinds of the arguments it was looked up for (:func:`_kinds`) and that entry.
+        #: The kinds of the arguments it was looked up for (:func:`pcle_cli.jit.argument_kinds`) and that entry.
         self._step_key: tuple[Any, ...] = ()
         self._step_key_entry: Any = None
         # Axial state: one array (see _AX_*; NaN stands for "none"), read and written by the axial
@@ -250,9 +250,9 @@ class Operator:
         entry = self._step_entry
         if entry is None:
             has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, mode, progress_m = _step(*args)
-            key = _kinds(args)
+            key = argument_kinds(args)
             if key != self._step_key:
-                self._step_entry, self._step_key = _entry_point(_step, args), key
+                self._step_entry, self._step_key = entry_point(_step, args), key
             else:
                 self._step_entry = self._step_key_entry
         else:
@@ -858,31 +858,6 @@ def _step(t_s: float, t_last: float, tx: float, ty: float, i_sharp: float, i_bri
             out[1, 2] = v_ax * _NZ
     flags = see_flags | (act_flags << _ACT_FLAGS_SHIFT)
     return has_percept, p_sharp, p_bright, p_has, sharp, gain, phase, flags, int(ax[_AX_MODE]), track_state[0]
-
-
-def _kinds(args: tuple[Any, ...]) -> tuple[Any, ...]:
-    """What numba's type of each argument depends on: an array's dtype, dimensions, layout,
-    writeability and alignment; the type of anything else (cheaper than numba's typeof)."""
-    return tuple((a.dtype.num, a.ndim, a.flags.c_contiguous, a.flags.f_contiguous, a.flags.writeable, a.flags.aligned)
-                 if type(a) is np.ndarray else type(a) for a in args)
-
-
-def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Any:
-    """The compiled entry of kernel ``dispatcher`` for the types of ``args`` (the dispatcher itself if none).
-
-    numba's dispatcher works out the type of every argument on every call (~0.1 us an array
-    argument, most of a 29-argument call's cost in the loop); the compiled entry point only
-    unboxes them. It checks an array's dtype but not its dimensions or layout, so it is only
-    called with arguments of the types it was looked up for: the same buffers, or ones the
-    owners make the same way (C-contiguous float64), and the caller checks the arguments'
-    kinds (:func:`_kinds`) again after any tick that left work to Python (which may replace a
-    buffer), looking the entry up again if they changed.
-    """
-    overloads = getattr(dispatcher, "overloads", None)
-    if overloads is None:  # NUMBA_DISABLE_JIT: a plain function
-        return dispatcher
-    compiled = overloads.get(tuple(dispatcher.typeof_pyval(a) for a in args))
-    return dispatcher if compiled is None else compiled.entry_point
 
 
 def _bench_operator_tick():

@@ -40,11 +40,14 @@ read hands out copies.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
 
 from pcle_cli.errors import ConfigError
+from pcle_cli.jit import entry_point
 from pcle_cli.profile import RobotConfig
 from pcle_cli.sim import robot_kernels as rk
 from pcle_cli.sim.sher_urdf import JOINT_NAMES, PROBE_LINK, TIP_LINK, write_sher_urdf
@@ -95,6 +98,8 @@ class SherRobot:
         self.exact = self.stepping == "exact"
         #: The per-tick state (robot_kernels.X_*: exact joints, target, reference, motor command).
         self._x = np.zeros(rk.X_SIZE)
+        #: The compiled entry of the exact step for ``_x`` and ``_k`` (set at the first step; they are never replaced).
+        self._advance_entry: Any = None
         path = write_sher_urdf(cfg)
         try:
             self.body = pb.loadURDF(
@@ -208,8 +213,18 @@ class SherRobot:
 
     def advance_exact(self) -> None:
         """One physics tick of ``exact`` stepping: :meth:`apply_control` then :meth:`step_exact` in
-        one kernel call, and the joint state of the new tick (no :meth:`mark_stepped` needed)."""
-        rk.command_path(self._x, self._k, True)
+        one kernel call, and the joint state of the new tick (no :meth:`mark_stepped` needed).
+
+        The loop's most frequent kernel call (every physics tick): after the first, it goes to the
+        compiled entry point of the robot's own two buffers (:func:`pcle_cli.jit.entry_point`),
+        without numba's typing of the arguments.
+        """
+        entry = self._advance_entry
+        if entry is None:
+            rk.command_path(self._x, self._k, True)
+            self._advance_entry = entry_point(rk.command_path, (self._x, self._k, True))
+        else:
+            entry(self._x, self._k, True)
         self._state = None
 
     def sync_body(self) -> None:

@@ -76,6 +76,23 @@ def test_tukey_without_intervals_has_the_same_differences_and_p_values() -> None
         [(r.a, r.b, r.diff, r.p) for r in bare]
 
 
+def test_tukey_pairs_are_scipys_tukey_hsd_bit_for_bit() -> None:
+    """The fast path's differences and p-values (above the diagonal) are SciPy's own."""
+    from scipy import stats as sps
+
+    from pcle_cli.studies.stats import _tukey_pairs
+
+    rng = np.random.default_rng(11)
+    for k, sizes in [(2, (5, 5)), (3, (14, 14, 14)), (4, (14, 13, 14, 12)), (4, (6, 9, 7, 8)), (5, (4, 4, 4, 4, 4))]:
+        data = [rng.normal(rng.uniform(-1, 1), rng.uniform(0.2, 2.0), n) for n in sizes]
+        data[0][:2] = data[0][0]  # a tie
+        res = sps.tukey_hsd(*data)
+        diff, p = _tukey_pairs(data)
+        upper = np.triu_indices(k, 1)
+        assert np.array_equal(diff, res.statistic)
+        assert np.array_equal(p[upper], res.pvalue[upper]), (k, sizes)
+
+
 def test_holm_leaves_the_garbage_collector_as_it_found_it() -> None:
     import gc
 

@@ -125,18 +125,47 @@ def tukey(groups: Mapping[str, Sequence[float]], confidence: float = 0.95,
         return ()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = stats.tukey_hsd(*data)
         if intervals:
+            res = stats.tukey_hsd(*data)
             ci = res.confidence_interval(confidence_level=confidence)
-            low, high = ci.low, ci.high
+            diff, p, low, high = res.statistic, res.pvalue, ci.low, ci.high
         else:
-            low = high = np.full(res.statistic.shape, math.nan)
+            diff, p = _tukey_pairs(data)
+            low = high = np.full(diff.shape, math.nan)
     out = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
-            out.append(PairResult(names[i], names[j], float(res.statistic[i, j]), float(res.pvalue[i, j]),
+            out.append(PairResult(names[i], names[j], float(diff[i, j]), float(p[i, j]),
                                   float(low[i, j]), float(high[i, j])))
     return tuple(out)
+
+
+def _tukey_pairs(data: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.stats.tukey_hsd(*data)``'s mean differences and p-values, the latter above the diagonal only.
+
+    The same arithmetic as SciPy's (equal variances: the pooled mean square, Tukey-Kramer
+    standard errors for unequal sizes), and the same studentized-range survival function, whose
+    value at each point is its own numerical integration; SciPy evaluates it at every entry of
+    the k x k matrix, of which the k (k - 1) / 2 above the diagonal are the distinct ones (the
+    diagonal is 1 without an integration). The same bits as SciPy's (tests/test_stats.py);
+    about half the time of a 14-user study's Tukey tests (issue 15, eighteenth round).
+    """
+    from scipy import stats
+
+    k = len(data)
+    means = np.asarray([np.mean(a) for a in data])
+    sizes = np.asarray([a.size for a in data])
+    nobs = np.sum(sizes)
+    variances = np.asarray([np.var(a, ddof=1) for a in data])
+    mse = np.sum(variances * (sizes - 1)) / (nobs - k)
+    normalize = 2 / sizes[0] if np.unique(sizes).size == 1 else 1 / sizes + 1 / sizes[None].T
+    stand_err = np.sqrt(normalize * mse / 2)
+    diff = means[None].T - means
+    t_stat = np.abs(diff) / stand_err
+    upper = np.triu_indices(k, 1)
+    p = np.full((k, k), math.nan)
+    p[upper] = stats.studentized_range.sf(t_stat[upper], k, nobs - k)
+    return diff, p
 
 
 def analyse_metric(metric: str, groups: Mapping[str, Sequence[float]], intervals: bool = True) -> MetricStats:

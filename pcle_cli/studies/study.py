@@ -774,8 +774,9 @@ def import_the_analysis() -> None:
     idle; :func:`run_study` has :func:`dispatch` call it (``on_busy``) once the first scan or
     trial has finished, while the workers run others (issue 15, eighteenth round: at the first
     status, as the seventeenth round had it, the workers finished their half-second cache tasks
-    during the import and waited for it, 0.5-1.5 s). A local pool has forked its workers by then, so no worker inherits a half-imported module, and
-    the figure's forked process inherits matplotlib.
+    during the import and waited for it, 1-2.5 s). A local pool has forked its workers by then,
+    so no worker inherits a half-imported module, and the figure's forked process inherits
+    matplotlib.
     """
     import scipy.stats  # noqa: F401
     import statsmodels.stats.multitest  # noqa: F401
